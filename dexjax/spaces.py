@@ -20,6 +20,9 @@ All functions take any number of leading batch axes, are pure jax.numpy and jit/
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import jax.numpy as jnp
 
 FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")
@@ -225,3 +228,103 @@ def check_action_shape(action, name: str = "action") -> None:
             f"{name} has shape {shape}; expected [..., {ACTION_DIM}] "
             "(16 hand joints | wrist position 3 | wrist rot6d 6)"
         )
+
+
+# ----------------------------------------------------------------------------- the hand's own frame
+
+CHUNK_FRAMES: tuple[str, ...] = ("anchor", "absolute")
+"""How a chunk's wrist pose is expressed. "anchor": relative to an anchor pose, the wrist pose
+the hand is at when the chunk starts (the hand's own frame; translation- and rotation-invariant
+chunks); "absolute": in world coordinates (the paper's original setting)."""
+
+
+def check_chunk_frame(chunk_frame: str, where: str = "chunk_frame") -> None:
+    """Raise ValueError unless ``chunk_frame`` is one of CHUNK_FRAMES."""
+    if chunk_frame not in CHUNK_FRAMES:
+        raise ValueError(f"{where} is {chunk_frame!r}; expected one of {CHUNK_FRAMES}")
+
+
+def to_anchor_frame(actions: jnp.ndarray, anchor: jnp.ndarray) -> jnp.ndarray:
+    """Express actions in the frame of an anchor pose: the one definition of a relative chunk.
+
+    With the anchor's wrist pose (p_a, R_a) (world <- anchor), each action's wrist pose (p, R)
+    becomes (R_a^T (p - p_a), R_a^T R); the 16 hand joints are unchanged. A chunk moved and turned
+    rigidly together with its anchor therefore gives the same relative chunk.
+
+    Args:
+        actions: [..., N, 25] (or [..., 25]) actions, wrist in world coordinates (m, rot6d).
+        anchor: [..., 25] the anchor pose (an action or robot state; only its wrist part is used),
+            one per chunk (broadcast over the chunk's frames).
+
+    Returns:
+        [..., N, 25] (or [..., 25]) relative actions: wrist position in metres in the anchor's
+        frame, wrist rotation as the rot6d of R_a^T R.
+    """
+    check_action_shape(actions, "actions")
+    check_action_shape(anchor, "anchor")
+    p_a, r_a = anchor[..., WRIST_POS], rot6d_to_matrix(anchor[..., WRIST_ROT6D])
+    if actions.ndim > anchor.ndim:  # a chunk [..., N, 25] with one anchor [..., 25]
+        p_a, r_a = p_a[..., None, :], r_a[..., None, :, :]
+    r_at = jnp.swapaxes(r_a, -1, -2)
+    pos = jnp.einsum("...ij,...j->...i", r_at, actions[..., WRIST_POS] - p_a)
+    rot = r_at @ rot6d_to_matrix(actions[..., WRIST_ROT6D])
+    return make_action(actions[..., HAND], pos, rot)
+
+
+def from_anchor_frame(relative: jnp.ndarray, anchor: jnp.ndarray) -> jnp.ndarray:
+    """Inverse of ``to_anchor_frame``: relative actions [..., N, 25] (or [..., 25]) and the anchor
+    [..., 25] -> world actions, wrist (p_a + R_a p_rel, R_a R_rel); hand joints unchanged."""
+    check_action_shape(relative, "relative")
+    check_action_shape(anchor, "anchor")
+    p_a, r_a = anchor[..., WRIST_POS], rot6d_to_matrix(anchor[..., WRIST_ROT6D])
+    if relative.ndim > anchor.ndim:
+        p_a, r_a = p_a[..., None, :], r_a[..., None, :, :]
+    pos = p_a + jnp.einsum("...ij,...j->...i", r_a, relative[..., WRIST_POS])
+    rot = r_a @ rot6d_to_matrix(relative[..., WRIST_ROT6D])
+    return make_action(relative[..., HAND], pos, rot)
+
+
+# ----------------------------------------------------------------------------- loss weights
+
+
+@dataclasses.dataclass(frozen=True)
+class Tolerances:
+    """What the task tolerates, per group of action dimensions: the scale against which the VAE
+    loss and both policy losses weigh their errors.
+
+    Why: the losses work on normalised units (per-dimension std of the data), in which a
+    centimetre of wrist position can cost less than a tenth of a radian of one finger joint,
+    although the pick-and-place task fails at about 2 cm of wrist error and barely notices
+    0.1 rad of PIP. Weighting each normalised dimension by (std / tolerance)^2 makes the loss the
+    mean squared error measured in tolerances, the same for every group.
+
+    Attributes:
+        joint_rad: rad, a hand-joint error the grasp tolerates.
+        wrist_m: m, a wrist-position error per coordinate (the handle leaves ~1-2 cm).
+        rot_rad: rad, a wrist-rotation error (rot6d entries move by about the angle).
+    """
+
+    joint_rad: float = 0.04
+    wrist_m: float = 0.005
+    rot_rad: float = math.radians(2.0)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Tolerances.{f.name} is {v!r}; expected a number > 0")
+
+    def per_dim(self) -> jnp.ndarray:
+        """[25] the tolerance of each action dimension (rad | m | rot6d units)."""
+        return jnp.concatenate([jnp.full(16, self.joint_rad), jnp.full(3, self.wrist_m),
+                                jnp.full(6, self.rot_rad)]).astype(jnp.float32)
+
+
+def loss_weights(std: jnp.ndarray, tol: Tolerances | None) -> jnp.ndarray:
+    """Weights [25] on normalised squared errors: (std / tolerance)^2, scaled to mean 1 (so the
+    loss keeps its overall size and the KL weight keeps its meaning); all ones when ``tol`` is
+    None (plain normalised MSE). std: [25], the normalisation std in physical units."""
+    if tol is None:
+        return jnp.ones(ACTION_DIM, jnp.float32)
+    w = (jnp.asarray(std, jnp.float32) / tol.per_dim()) ** 2
+    return w / jnp.mean(w)
