@@ -24,12 +24,12 @@ from dexjax.analysis.stats import aggregate
 
 
 def _plt():
-    """matplotlib.pyplot, or an ImportError saying how to install it."""
-    try:
-        import matplotlib.pyplot as plt
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError("dexjax.analysis.plots needs matplotlib: pip install -e '.[plot]' "
-                          "(or '.[notebooks]')") from e
+    """matplotlib.pyplot on the Agg backend (matplotlib is a dependency of dexjax)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     return plt
 
 

@@ -17,6 +17,10 @@ def register(subparsers) -> None:
     build = sub.add_parser("build", help="sources -> 30 fps -> retarget -> prior.npz + prior.json",
                            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     build.add_argument("--out", required=True, help="output folder")
+    build.add_argument("--demos", default="", metavar="DIR",
+                       help="a demos folder (`dexjax demos make`): prior.json's coverage then "
+                            "also holds the nearest-prior-frame distances of its passed demos' "
+                            "frames (16 hand joints, rad)")
     add_dataclass_args(build, PriorBuildConfig)
     build.set_defaults(func=_build)
     show = sub.add_parser("show", help="print the report of a built prior")
@@ -28,13 +32,34 @@ def _build(args) -> int:
     from dexjax.data.prior import PriorBuildConfig, build_prior
 
     cfg = dataclass_from_args(PriorBuildConfig(), args)
-    report = build_prior(cfg, args.out)
+    demo_joints = _demo_joints(args.demos) if args.demos else None  # before the long build
+    report = build_prior(cfg, args.out, demo_joints=demo_joints)
     keys = ("sequences", "frames", "train_sequences", "val_sequences", "nan_frames",
             "sequences_shorter_than_N", "runs_shorter_than_N", "ik_nonconverged_frames",
             "build_seconds")
-    print(json.dumps({k: report[k] for k in keys}, indent=2))
+    summary = {k: report[k] for k in keys}
+    cov = report["coverage"]
+    summary["coverage"] = {k: cov[k] for k in ("prior_nn_rad_median", "prior_nn_rad_p95",
+                                               "demo_nn_rad_median", "demo_nn_rad_p95", "ratio",
+                                               "meets_goal", "queries", "reference_frames")
+                           if k in cov}
+    print(json.dumps(summary, indent=2))
     print(f"wrote {Path(args.out) / 'prior.npz'} and prior.json")
     return 0
+
+
+def _demo_joints(directory: str):
+    """[T, 16] hand joint angles (rad): actions[:, :16] of the passed demos in ``directory``,
+    concatenated. ValueError naming the folder when none passed validation."""
+    import numpy as np
+
+    from dexjax.sim.demos import load_demos
+
+    demos, _ = load_demos(directory)
+    if not demos:
+        raise ValueError(f"{directory}: no demo passed validation; nothing to measure the "
+                         "coverage of (see `dexjax demos show`)")
+    return np.concatenate([np.asarray(d.actions)[:, :16] for d in demos]).astype(np.float32)
 
 
 def _show(args) -> int:

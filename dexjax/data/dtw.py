@@ -9,11 +9,19 @@ A Sakoe-Chiba band of half-width ``band`` frames allows only cells with
 |i - j * (T_a - 1) / (T_b - 1)| <= band (the diagonal of a non-square grid).
 
 ``align_to_reference`` warps every demo onto the time base of a reference demo. The default
-reference is the medoid: the demo whose summed DTW cost to all the others is smallest (a real,
-typical demo, not an average of misaligned ones). A warped demo has the reference's length: its
-frame j is the mean of the demo frames the path matches to reference frame j.
+reference is the medoid: the demo whose summed *length-normalised* DTW cost, cost / (T_a + T_b),
+to all the others is smallest (a real, typical demo, not an average of misaligned ones; a raw
+summed cost grows with the path length and so favours short demos).
 
-Shape letters: T_a, T_b frames, D features, K path length.
+A warped demo is not a mean of the frames along the DTW path (a path's long horizontal and
+vertical runs make such a mean hold still and then jump). Instead ``time_map`` turns the path
+into a smooth, strictly increasing map tau: reference frame j -> fractional demo time tau_j,
+with tau_0 = 0 and tau_{T_ref-1} = T_demo - 1, and the demo is linearly interpolated at tau
+(``resample_at``). The map's steps are limited so that no aligned frame-to-frame change of any
+channel is larger than the largest raw frame-to-frame change of that channel over all demos
+(see ``time_map`` for the bound and when it cannot be met).
+
+Shape letters: T_a, T_b frames, D features, K path length, C channels of a warped sequence.
 """
 
 from __future__ import annotations
@@ -115,81 +123,3 @@ def dtw(a: np.ndarray, b: np.ndarray, band: int | None = None) -> tuple[float, n
     return float(acc[-1, -1]), backtrack(acc)
 
 
-def warp_to_reference(x: np.ndarray, path: np.ndarray, ref_len: int) -> np.ndarray:
-    """Put series x on the reference time base along a DTW path (x is the path's first index,
-    the reference its second): frame j = mean of the x frames matched to j. x: [T, ...] ->
-    [ref_len, ...]."""
-    x = np.asarray(x, dtype=np.float64)
-    flat = x.reshape(x.shape[0], -1)
-    sums = np.zeros((ref_len, flat.shape[1]))
-    np.add.at(sums, path[:, 1], flat[path[:, 0]])
-    counts = np.bincount(path[:, 1], minlength=ref_len)
-    return (sums / counts[:, None]).reshape((ref_len,) + x.shape[1:])
-
-
-@dataclasses.dataclass(frozen=True)
-class Alignment:
-    """The result of ``align_to_reference``.
-
-    Attributes:
-        aligned: list of [T_ref, ...] arrays, one per demo (the reference itself unchanged).
-        reference: index of the reference demo.
-        paths: list of [K_i, 2] DTW paths (demo index, reference index).
-        costs: [n] DTW cost of each demo against the reference (0 for the reference).
-        pairwise: [n, n] DTW costs between all demos when the medoid was chosen, else None.
-    """
-
-    aligned: list
-    reference: int
-    paths: list
-    costs: np.ndarray
-    pairwise: np.ndarray | None
-
-
-def align_to_reference(sequences: list, features: list | None = None,
-                       reference: int | str = "medoid", band: int | None = None) -> Alignment:
-    """Align demos to one reference demo by DTW.
-
-    Args:
-        sequences: n arrays [T_i, ...] to warp (e.g. actions, object poses stacked per frame).
-        features: n arrays [T_i, D] used to compute the alignment (default: the sequences
-            flattened per frame). Put features on comparable scales (e.g. normalised actions).
-        reference: "medoid" or the index of the reference demo.
-        band: Sakoe-Chiba half-width in frames (None: none).
-
-    Returns:
-        An Alignment. Warped actions should go through resample.orthonormalize_actions (a mean of
-        rot6d vectors is not a rotation).
-    """
-    n = len(sequences)
-    if n == 0:
-        raise ValueError("align_to_reference got no sequences; expected at least one")
-    if features is None:
-        features = [np.asarray(s, dtype=np.float64).reshape(len(s), -1) for s in sequences]
-    if len(features) != n:
-        raise ValueError(f"{len(features)} feature arrays for {n} sequences; expected equal")
-    for i, (s, f) in enumerate(zip(sequences, features)):
-        if len(s) != len(f):
-            raise ValueError(f"demo {i}: {len(s)} frames but {len(f)} feature frames")
-    pairwise = None
-    if reference == "medoid":
-        pairwise = np.zeros((n, n))
-        for i in range(n):
-            for j in range(i + 1, n):
-                pairwise[i, j] = pairwise[j, i] = dtw(features[i], features[j], band)[0]
-        ref = int(np.argmin(pairwise.sum(1)))
-    elif isinstance(reference, (int, np.integer)) and 0 <= reference < n:
-        ref = int(reference)
-    else:
-        raise ValueError(f"reference is {reference!r}; expected 'medoid' or an index in [0, {n})")
-    ref_len = len(sequences[ref])
-    aligned, paths, costs = [], [], np.zeros(n)
-    for i in range(n):
-        if i == ref:
-            aligned.append(np.asarray(sequences[i], dtype=np.float64))
-            paths.append(np.stack([np.arange(ref_len)] * 2, axis=1))
-            continue
-        costs[i], path = dtw(features[i], features[ref], band)
-        paths.append(path)
-        aligned.append(warp_to_reference(sequences[i], path, ref_len))
-    return Alignment(aligned, ref, paths, costs, pairwise)

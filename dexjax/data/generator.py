@@ -1,8 +1,8 @@
 """The built-in default prior: synthetic human hand motion, vectorised and reproducible.
 
 Each sequence is a chain of grasp and gesture poses (power, pinch, tripod, lateral, hook, spread,
-point, open) on a human kinematic skeleton: 20 joint angles (per finger: abduction and three
-flexions; for the thumb CMC abduction, CMC flexion, MCP and IP flexion). Poses are held for a
+point, open, and the handle grasps ready and carry) on a human kinematic skeleton: 20 joint
+angles (per finger: abduction and three flexions; for the thumb CMC abduction, CMC flexion, MCP and IP flexion). Poses are held for a
 while, then reached with minimum-jerk transitions (s(u) = 10u^3 - 15u^4 + 6u^5), so velocity and
 acceleration are continuous. The wrist moves along its own minimum-jerk path between random
 positions and orientations. Keypoints come from forward kinematics of the skeleton, so bone lengths
@@ -30,7 +30,7 @@ from dexjax.data.handframe import matrix_to_quat_np
 
 FPS = 30.0
 GRASPS: tuple[str, ...] = ("open", "power", "pinch", "tripod", "lateral", "hook", "spread",
-                           "point")
+                           "point", "ready", "carry")
 
 # Palm points (m, hand frame): thumb CMC, index/middle/ring/pinky MCP. Medians of the real sequence.
 BASES = np.array([[-0.0265, 0.0263, -0.0174],
@@ -64,8 +64,13 @@ _D = {
     "hook": [[-5, 0, 10, 5], [0, 10, 90, 60], [0, 10, 95, 60], [0, 10, 95, 60], [0, 10, 90, 60]],
     "spread": [[25, -5, 0, 0], [12, 0, 0, 0], [0, 0, 0, 0], [-10, 0, 0, 0], [-20, 0, 0, 0]],
     "point": [[5, 45, 40, 30], [0, 0, 5, 5], [0, 80, 95, 60], [0, 80, 95, 60], [0, 80, 90, 55]],
+    # the hook grasp with index to ring (carrying a bag or a handle: the pinky tucked, the thumb
+    # relaxed), and the flat hand that slides under a handle before it (fingers drawn together)
+    "ready": [[0, 15, 15, 10], [-4, 5, 5, 3], [0, 5, 5, 3], [4, 5, 5, 3], [0, 85, 95, 60]],
+    "carry": [[0, 15, 15, 10], [-4, 10, 95, 60], [0, 10, 95, 60], [4, 10, 95, 60],
+              [0, 85, 95, 60]],
 }
-POSES_RAD = np.deg2rad(np.array([_D[g] for g in GRASPS], dtype=np.float64))  # [8, 5, 4]
+POSES_RAD = np.deg2rad(np.array([_D[g] for g in GRASPS], dtype=np.float64))  # [len(GRASPS), 5, 4]
 # Joint limits (deg) used to clip noisy poses: abduction, flex1, flex2, flex3.
 LIMITS_DEG = np.array([[[-20, 35], [-10, 75], [-10, 70], [-10, 85]]]
                       + [[[-25, 25], [-15, 95], [0, 110], [0, 90]]] * 4, dtype=np.float64)

@@ -21,9 +21,10 @@ import numpy as np
 
 from dexjax.configs import to_dict
 from dexjax.data.containers import HandMotion, Trajectory
+from dexjax.data.coverage import check_joints, coverage_report
 from dexjax.data.generator import GeneratorConfig, generate_motions
 from dexjax.data.resample import resample_motion
-from dexjax.data.windows import compute_stats, save_prior, split_by_sequence
+from dexjax.data.windows import PriorDataset, compute_stats, save_prior, split_by_sequence
 from dexjax.data.workspace import WorkspaceConfig, place_in_workspace
 from dexjax.retarget.config import RetargetConfig
 
@@ -139,8 +140,13 @@ def retarget_in_batches(motions: list[HandMotion], cfg: PriorBuildConfig,
 
 def build_prior(cfg: PriorBuildConfig, out_dir: str | Path,
                 retarget_fn: RetargetFn | None = None,
-                sources: dict[str, list[HandMotion]] | None = None) -> dict[str, Any]:
+                sources: dict[str, list[HandMotion]] | None = None,
+                demo_joints: np.ndarray | None = None) -> dict[str, Any]:
     """Build and write the prior (prior.npz + prior.json in out_dir).
+
+    The report's "coverage" entry (dexjax.data.coverage.coverage_report) holds the median and
+    p95 nearest-train-frame distance (16 hand joints, rad) of the val frames, and of demo_joints
+    when given, with their ratio.
 
     Args:
         cfg: settings.
@@ -149,11 +155,16 @@ def build_prior(cfg: PriorBuildConfig, out_dir: str | Path,
             converged [T, 5]; default dexjax.retarget.retarget_batch.
         sources: motions per source name, instead of loading them from cfg (for tests and
             notebooks).
+        demo_joints: [T, 16] hand joint angles (rad) of the demos' frames (``actions[:, :16]``
+            of the passed demos, concatenated), or None: the coverage then covers the val frames
+            only.
 
     Returns:
         The report written to prior.json.
     """
     t0 = time.time()
+    if demo_joints is not None:  # fail before the sources are loaded and retargeted
+        demo_joints = check_joints(demo_joints, "demo_joints")
     sources = load_sources(cfg) if sources is None else sources
     n = cfg.chunk_len
     report: dict[str, Any] = {"fps": PRIOR_FPS, "chunk_len": n, "sources": {},
@@ -230,7 +241,9 @@ def build_prior(cfg: PriorBuildConfig, out_dir: str | Path,
         "frames_in_short_runs": totals["frames_in_short_runs"],
         "ik_nonconverged_frames": totals["ik_nonconverged_frames"],
         "short_sequence_names": short_names[:100],
-        "build_seconds": round(time.time() - t0, 2),
     })
+    report["coverage"] = coverage_report(PriorDataset(frames, offsets, split, mean, std),
+                                         demo_joints, seed=cfg.seed)
+    report["build_seconds"] = round(time.time() - t0, 2)
     save_prior(out_dir, frames, offsets, split, mean, std, report)
     return report
