@@ -284,6 +284,19 @@ def from_anchor_frame(relative: jnp.ndarray, anchor: jnp.ndarray) -> jnp.ndarray
     return make_action(relative[..., HAND], pos, rot)
 
 
+def chunk_in_frame(chunk: jnp.ndarray, anchor: jnp.ndarray, chunk_frame: str) -> jnp.ndarray:
+    """World chunk [..., N, 25] -> the representation ``chunk_frame`` (CHUNK_FRAMES): relative to
+    ``anchor`` [..., 25] for "anchor", unchanged for "absolute"."""
+    check_chunk_frame(chunk_frame)
+    return to_anchor_frame(chunk, anchor) if chunk_frame == "anchor" else chunk
+
+
+def chunk_to_world(chunk: jnp.ndarray, anchor: jnp.ndarray, chunk_frame: str) -> jnp.ndarray:
+    """Inverse of ``chunk_in_frame``: a chunk [..., N, 25] in ``chunk_frame`` -> world actions."""
+    check_chunk_frame(chunk_frame)
+    return from_anchor_frame(chunk, anchor) if chunk_frame == "anchor" else chunk
+
+
 # ----------------------------------------------------------------------------- loss weights
 
 

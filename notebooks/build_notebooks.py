@@ -182,7 +182,7 @@ else:
     from dexjax.data.windows import load_prior
     from dexjax.train.vae import load_vae
 
-    cfg, params, mean, std = load_vae(vae.path)
+    cfg, params, mean, std, _, _ = load_vae(vae.path)
     prior = load_prior(prior_dir)
     s = int(np.flatnonzero(prior.split == 1)[0]) if (prior.split == 1).any() else 0
     actions = prior.frames[prior.seq_offsets[s]:prior.seq_offsets[s + 1]]

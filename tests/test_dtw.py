@@ -1,9 +1,14 @@
-"""DTW against a brute-force enumeration of every monotone path, and demo alignment."""
+"""DTW against a brute-force enumeration of every monotone path, and demo alignment: the
+length-normalised medoid, the strictly increasing time map, and no aligned jump larger than the
+largest raw one."""
+
+import warnings
 
 import numpy as np
 import pytest
 
-from dexjax.data.dtw import align_to_reference, band_mask, dtw
+from dexjax.data.dtw import (align_to_reference, band_mask, dtw, resample_at, time_map,
+                             warp_to_reference)
 
 
 def _all_paths(ta, tb):
@@ -93,3 +98,170 @@ def test_align_to_medoid_puts_every_demo_on_the_reference_time_base():
     with pytest.raises(ValueError, match="reference"):
         align_to_reference(demos, reference=9)
 
+
+
+def _curve(u):
+    """[T, 3] a smooth test trajectory at phases u in [0, 1]."""
+    return np.stack([np.sin(2 * np.pi * u), np.cos(3 * np.pi * u), u ** 2], axis=1)
+
+
+def _warped_demos(seed, n=8, noise=0.005):
+    """Time-warped noisy copies of one curve: lengths 40-120 frames, warps u ** (0.6 to 1.6)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        t = int(rng.integers(40, 121))
+        u = np.linspace(0, 1, t) ** rng.uniform(0.6, 1.6)
+        out.append(_curve(u) + noise * rng.normal(size=(t, 3)))
+    return out
+
+
+def _demos_with_a_pause(seed=3):
+    """Three demos of 60, 70, 80 frames and one of 110 that holds its pose for 40 frames."""
+    rng = np.random.default_rng(seed)
+    out = [_curve(np.linspace(0, 1, t)) + 0.003 * rng.normal(size=(t, 3)) for t in (60, 70, 80)]
+    u = np.linspace(0, 1, 70)
+    u = np.concatenate([u[:35], np.full(40, u[35]), u[35:]])
+    out.append(_curve(u) + 0.003 * rng.normal(size=(len(u), 3)))
+    return out
+
+
+def _max_steps(x):
+    return np.abs(np.diff(np.asarray(x).reshape(len(x), -1), axis=0)).max(0)
+
+
+def test_medoid_uses_length_normalised_costs_and_picks_the_median_length():
+    # noisy copies of one curve at different (uniform) speeds: DTW costs are mostly noise summed
+    # over the path, whose length is at least the longer demo's, so raw sums favour short demos
+    lengths = [25, 30, 35, 60, 90, 100, 110]
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        demos = [_curve(np.linspace(0, 1, t)) + 0.1 * rng.normal(size=(t, 3)) for t in lengths]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the noise makes the longest demos "full speed"
+            al = align_to_reference(demos)
+        raw = np.array([[dtw(a, b)[0] for b in demos] for a in demos])
+        assert lengths[int(np.argmin(raw.sum(1)))] in (30, 35)  # the old rule: a short demo
+        assert lengths[al.reference] == 60  # the median length
+        norm = np.array([[len(a) + len(b) for b in demos] for a in demos])
+        np.testing.assert_allclose(al.pairwise, np.where(np.eye(7, dtype=bool), 0, raw / norm),
+                                   rtol=1e-12, atol=1e-12)
+        assert al.reference == int(np.argmin(al.pairwise.sum(1)))
+        assert al.costs[al.reference] == 0
+        for i, d in enumerate(demos):
+            if i != al.reference:
+                assert al.costs[i] == pytest.approx(raw[i, al.reference])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_time_map_is_strictly_increasing_with_fixed_endpoints(seed):
+    demos = _warped_demos(seed) + _demos_with_a_pause(seed)
+    for i in range(1, len(demos)):
+        path = dtw(demos[i], demos[0])[1]
+        for speed in (None, np.linspace(0, 1, len(demos[i]) - 1)):
+            tau = time_map(path, len(demos[i]), len(demos[0]), speed)
+            assert tau.shape == (len(demos[0]),)
+            assert tau[0] == 0.0 and tau[-1] == len(demos[i]) - 1
+            steps = np.diff(tau)
+            assert steps.min() >= 0.05 - 1e-12  # min_slope
+            assert steps.max() <= 20.0 + 1e-9  # max_slope (feasible: the speeds are <= 1)
+    al = align_to_reference(demos)
+    for i, tau in enumerate(al.time_maps):
+        assert tau[0] == 0 and tau[-1] == len(demos[i]) - 1 and np.all(np.diff(tau) > 0)
+        np.testing.assert_allclose(al.aligned[i], resample_at(demos[i], tau), atol=1e-12)
+
+
+def _check_jumps(demos, reference):
+    raw_max = np.max([_max_steps(d) for d in demos], axis=0)  # pooled over demos, per channel
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # these cases are feasible: no warning
+        al = align_to_reference(demos, reference=reference)
+    np.testing.assert_allclose(al.max_step, raw_max)
+    ratio = np.max([_max_steps(x) / raw_max for x in al.aligned])
+    path_mean = [warp_to_reference(d, p, len(demos[al.reference]))
+                 for d, p in zip(demos, al.paths)]
+    old_ratio = np.max([_max_steps(x) / raw_max for x in path_mean])
+    return al, ratio, old_ratio
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_aligned_jumps_never_exceed_the_largest_raw_jump(seed):
+    demos = _warped_demos(seed)
+    al, ratio, _ = _check_jumps(demos, "medoid")
+    assert ratio <= 1.0 + 1e-9
+    for i, x in enumerate(al.aligned):  # and the alignment still aligns
+        ref = demos[al.reference]
+        uniform = resample_at(demos[i], np.linspace(0, len(demos[i]) - 1, len(ref)))
+        assert np.abs(x - ref).mean() <= np.abs(uniform - ref).mean() + 1e-12
+
+
+@pytest.mark.parametrize("reference", ["medoid", 1, 2, 3])
+def test_aligned_jumps_stay_within_the_raw_ones_with_a_pause(reference):
+    demos = _demos_with_a_pause()
+    al, ratio, old_ratio = _check_jumps(demos, reference)
+    assert ratio <= 1.0 + 1e-9
+    if reference == 3:  # onto the paused demo, the path mean jumps past the raw maximum
+        assert old_ratio > 1.05
+    ref = demos[al.reference]
+    for i, x in enumerate(al.aligned):
+        assert np.abs(x - ref).mean() < 0.03  # curve units (amplitude 1)
+
+
+def test_a_demo_too_long_for_the_reference_warns_and_keeps_the_stated_bound():
+    # demo 1 goes there and back at the reference's speed: 78 full-speed steps into 39 frames
+    ref = _curve(np.linspace(0, 1, 40))
+    back = np.concatenate([ref, ref[-2::-1]])
+    with pytest.warns(UserWarning, match="demo 1"):
+        al = align_to_reference([ref, back], reference=0)
+    raw_max = np.max([_max_steps(d) for d in (ref, back)], axis=0)
+    speed = np.max(np.abs(np.diff(back, axis=0)) / raw_max, axis=1)
+    bound = np.clip(speed, 1 / 20, 1).sum() / (len(ref) - 1)  # L / (T_ref - 1)
+    assert bound > 1.5
+    assert 1 < np.max(_max_steps(al.aligned[1]) / raw_max) <= bound + 1e-9
+    assert np.all(np.diff(al.time_maps[1]) > 0)
+
+
+def test_aligning_a_sequence_to_itself_is_the_identity():
+    x = _curve(np.linspace(0, 1, 70) ** 1.3)
+    for reference in (0, "medoid"):
+        al = align_to_reference([x, x.copy()], reference=reference)
+        np.testing.assert_allclose(al.aligned[1 - al.reference], x, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(al.time_maps[1 - al.reference], np.arange(70), atol=1e-9)
+    path = np.stack([np.arange(50)] * 2, 1)
+    for speed in (None, np.random.default_rng(0).uniform(0, 1, 49)):
+        np.testing.assert_allclose(time_map(path, 50, 50, speed), np.arange(50), atol=1e-9)
+
+
+@pytest.mark.parametrize("ref_len,demo_len", [(60, 90), (90, 60), (80, 100)])
+def test_a_known_linear_time_warp_is_recovered(ref_len, demo_len):
+    ref = _curve(np.linspace(0, 1, ref_len))
+    demo = _curve(np.linspace(0, 1, demo_len))  # demo time = (demo_len-1)/(ref_len-1) * ref time
+    al = align_to_reference([ref, demo], reference=0)
+    truth = np.arange(ref_len) * (demo_len - 1) / (ref_len - 1)
+    assert np.abs(al.time_maps[1] - truth).max() < 0.6  # frames
+    assert np.abs(al.aligned[1] - ref).max() < 0.04  # curve units (amplitude 1)
+
+
+def test_align_rejects_bad_input_naming_the_bad_value():
+    x = _curve(np.linspace(0, 1, 20))
+    with pytest.raises(ValueError, match="no sequences"):
+        align_to_reference([])
+    with pytest.raises(ValueError, match="demo 1 has NaN"):
+        align_to_reference([x, np.where(np.arange(20)[:, None] == 3, np.nan, x)])
+    with pytest.raises(ValueError, match=r"features\[1\] has 2 channels"):
+        align_to_reference([x, x], [x, x[:, :2]])
+    with pytest.raises(ValueError, match="demo 1 has frames of shape"):
+        align_to_reference([x, x[:, :2]])
+    with pytest.raises(ValueError, match=r"features\[0\] has NaN"):
+        align_to_reference([x, x], [np.full_like(x, np.nan), x])
+    with pytest.raises(ValueError, match="demo 0: 20 frames but 19"):
+        align_to_reference([x, x], [x[:19], x])
+    path = np.stack([np.arange(20)] * 2, 1)
+    with pytest.raises(ValueError, match="min_slope is 0"):
+        time_map(path, 20, 20, min_slope=0)
+    with pytest.raises(ValueError, match="max_slope is 0.5"):
+        time_map(path, 20, 20, max_slope=0.5)
+    with pytest.raises(ValueError, match="path runs from"):
+        time_map(path, 21, 20)
+    with pytest.raises(ValueError, match="speed has shape"):
+        time_map(path, 20, 20, speed=np.full(19, 2.0))

@@ -27,9 +27,20 @@ def _windows(x: jax.Array, n: int) -> jax.Array:
     return gather_windows(x, jnp.arange(x.shape[0] - n + 1), n)
 
 
+def sequence_chunks(cfg: VAEConfig, actions: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Every chunk (stride 1) of a sequence of actions [T, A] (physical, world) in the VAE's
+    chunk_frame, each anchored on the frame before it (the first on the first frame itself):
+    (chunks [W, N, A] physical, in their frame; anchors [W, A]), W = T - N + 1."""
+    from dexjax.data.windows import gather_chunks
+
+    padded = jnp.concatenate([actions[:1], actions], axis=0)
+    starts = jnp.arange(actions.shape[0] - cfg.chunk_len + 1)
+    return gather_chunks(padded, starts, cfg.chunk_len, cfg.chunk_frame), padded[starts]
+
+
 def sliding_latents(params: Any, cfg: VAEConfig, x: jax.Array) -> jax.Array:
-    """Posterior means of every window (stride 1): x [T, A] normalised -> [W, D]."""
-    mean, _, _ = encode_fn(params, cfg)(_windows(jnp.asarray(x), cfg.chunk_len))
+    """Posterior means of every chunk: x [W, N, A] normalised chunks -> [W, D]."""
+    mean, _, _ = encode_fn(params, cfg)(x)
     return mean
 
 
@@ -169,22 +180,21 @@ def plot_latent_analysis(
 def analyze_actions(
     params: Any, cfg: VAEConfig, mean: np.ndarray, std: np.ndarray, actions: np.ndarray
 ) -> dict[str, Any]:
-    """Sliding latents and chained reconstruction of one sequence of physical actions [T, A].
+    """Sliding latents and chained reconstruction of one sequence of physical actions [T, A]
+    (chunks in the VAE's chunk_frame, anchored on the true previous frame: ``sequence_chunks``).
 
     Returns a dict: latents [W, D], chained [T, A] (physical units), errors (per-frame [T] arrays
     of ``action_errors``), and the scalars joint_rad, wrist_mm, rot_deg (means over frames),
     roughness of the latent path, and pca_ratio (explained variance ratios).
     """
-    from dexjax.data.windows import denormalize, normalize
+    from dexjax.spaces import chunk_to_world
     from dexjax.train.metrics import action_errors
 
-    x = normalize(jnp.asarray(actions, jnp.float32), mean, std)
+    chunks, anchors = sequence_chunks(cfg, jnp.asarray(actions, jnp.float32))
+    x = (chunks - mean) / std
     latents = np.asarray(sliding_latents(params, cfg, x))
-    chained = np.asarray(
-        denormalize(
-            chained_reconstruction(vae_reconstruct_fn(params, cfg), x, cfg.chunk_len), mean, std
-        )
-    )
+    rec = chunk_to_world(vae_reconstruct_fn(params, cfg)(x) * std + mean, anchors, cfg.chunk_frame)
+    chained = np.asarray(chained_reconstruction(lambda _: rec, actions, cfg.chunk_len))
     errs = {k: np.asarray(v) for k, v in action_errors(jnp.asarray(actions), chained).items()}
     return dict(
         latents=latents,
@@ -210,7 +220,7 @@ def analyze_trajectory(
     from dexjax.results import ResultsDir
     from dexjax.train.vae import load_vae
 
-    cfg, params, mean, std = load_vae(vae_dir)
+    cfg, params, mean, std, _, _ = load_vae(vae_dir)
     traj = load(trajectory, expect=Trajectory)
     actions = np.asarray(traj.actions, np.float32)
     if abs(traj.fps - 30.0) > 1e-6:

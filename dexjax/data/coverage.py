@@ -20,7 +20,8 @@ This module takes plain arrays; loading the demos (dexjax.sim) is left to the ca
 Cost: exact brute force in JAX, Q x R x 16 multiply-adds. The prior can have 3 M frames, so the
 queries are capped (``max_queries``, a seeded sample without replacement, the same cap for both
 query sets) and the reference can be (``max_reference``, default all). 4096 queries against
-3 M reference frames is about 4e11 flops: seconds on a GPU, a minute or so on a few CPU cores.
+3 M reference frames is about 4e11 flops: measured 7 s for 4096 x 300 k on 2 shared CPU cores
+(so about 70 s for 3 M frames on the CPU; a GPU does it in far less).
 
 Shape letters: Q queries, R reference frames, D = 16 joints (any D for ``nearest_distances``).
 """

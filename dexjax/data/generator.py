@@ -66,8 +66,8 @@ _D = {
     "point": [[5, 45, 40, 30], [0, 0, 5, 5], [0, 80, 95, 60], [0, 80, 95, 60], [0, 80, 90, 55]],
     # the hook grasp with index to ring (carrying a bag or a handle: the pinky tucked, the thumb
     # relaxed), and the flat hand that slides under a handle before it (fingers drawn together)
-    "ready": [[0, 15, 15, 10], [-4, 5, 5, 3], [0, 5, 5, 3], [4, 5, 5, 3], [0, 85, 95, 60]],
-    "carry": [[0, 15, 15, 10], [-4, 10, 95, 60], [0, 10, 95, 60], [4, 10, 95, 60],
+    "ready": [[0, 15, 15, 10], [-9, 5, 5, 3], [0, 5, 5, 3], [5, 5, 5, 3], [0, 85, 95, 60]],
+    "carry": [[0, 15, 15, 10], [-9, 10, 95, 60], [0, 10, 95, 60], [5, 10, 95, 60],
               [0, 85, 95, 60]],
 }
 POSES_RAD = np.deg2rad(np.array([_D[g] for g in GRASPS], dtype=np.float64))  # [len(GRASPS), 5, 4]

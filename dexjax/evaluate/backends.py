@@ -22,6 +22,7 @@ from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import rollout, rollout_python
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
+from dexjax.spaces import chunk_to_world
 
 BACKENDS = ("mjx", "c")
 
@@ -66,8 +67,10 @@ class EvalConfig:
 
 
 def make_plan_fn(policy) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
-    """plan(buffer [L, A], object_pose [7], pad [L]) -> tau [N, A] in physical units, for one
-    episode (vmap it), from a dexjax.train.policy.TrainedPolicy."""
+    """plan(buffer [L, A], object_pose [7], pad [L]) -> tau [N, A] in physical units and world
+    coordinates, for one episode (vmap it), from a dexjax.train.policy.TrainedPolicy. A chunk in
+    the "anchor" frame is turned back into world actions on the sensed state it starts from,
+    buffer[anchor_index] (as the training targets were made, dexjax.train.policy)."""
     cfg, norm, decode = policy.cfg.policy, policy.norm, policy.decode
     params = policy.params
 
@@ -80,7 +83,8 @@ def make_plan_fn(policy) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Arra
             norm.object_pose(object_pose)[None],
             pad[None],
         )
-        return norm.actions_back(tau[0])
+        return chunk_to_world(norm.actions_back(tau[0]), buffer[cfg.anchor_index],
+                              cfg.chunk_frame)
 
     return plan
 

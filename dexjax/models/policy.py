@@ -37,7 +37,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dexjax.spaces import ACTION_DIM, OBJECT_POSE_DIM
+from dexjax.spaces import ACTION_DIM, OBJECT_POSE_DIM, check_chunk_frame
 
 HEADS = ("latent", "direct")
 
@@ -66,6 +66,9 @@ class PolicyConfig:
         style_dim: size of the style latent.
         style_kl_weight: KL weight of the style latent (ACT: 10).
         action_dim: A; object_dim: size of the object pose.
+        chunk_frame: how the chunk holds the wrist (dexjax.spaces.CHUNK_FRAMES), the VAE's:
+            "anchor" = relative to the sensed state from which the chunk starts (``anchor_index``
+            of the state buffer), "absolute" = world (the paper).
     """
 
     head: str = "latent"
@@ -85,8 +88,10 @@ class PolicyConfig:
     style_kl_weight: float = 10.0
     action_dim: int = ACTION_DIM
     object_dim: int = OBJECT_POSE_DIM
+    chunk_frame: str = "anchor"
 
     def __post_init__(self):
+        check_chunk_frame(self.chunk_frame, "PolicyConfig.chunk_frame")
         if self.head not in HEADS:
             raise ValueError(f"PolicyConfig.head is {self.head!r}; expected one of {HEADS}")
         for name in (
@@ -121,6 +126,11 @@ class PolicyConfig:
                 f"{self.chunk_len} - {self.past_len} = {bound} (Algorithm 1: the H executed actions "
                 "tau[L-n+k], k = 1..H, must lie inside the chunk of N)"
             )
+        if self.chunk_frame == "anchor" and self.shift < 1:
+            raise ValueError(
+                "PolicyConfig.shift n=0 with chunk_frame 'anchor': the anchor is the sensed state "
+                "before the chunk's first action (buffer index n - 1); expected n >= 1"
+            )
         if self.d_model % self.heads:
             raise ValueError(
                 f"PolicyConfig.d_model={self.d_model} is not divisible by heads={self.heads}"
@@ -149,6 +159,12 @@ class PolicyConfig:
     def execute_start(self) -> int:
         """0-based index into tau of the first executed action (the paper's tau[L-n+1])."""
         return self.past_len - self.shift
+
+    @property
+    def anchor_index(self) -> int:
+        """Index into the L-state buffer of the chunk's anchor: the state sensed at frame
+        t-L+n, just before the chunk's first action (frame t-L+n) is commanded; n - 1."""
+        return self.shift - 1
 
     @property
     def num_queries(self) -> int:

@@ -1,15 +1,19 @@
 """The LSTM VAE over chunks of actions (Liconti et al. 2024, step 1 of the method).
 
 Shape letters: B batch, N chunk length (frames), A = 25 action dims, H LSTM hidden size, D latent.
-All chunks are in normalised units (per-dimension mean/std of the prior data).
+All chunks are in normalised units (per-dimension mean/std of the prior's chunks) and in the
+representation ``chunk_frame`` (dexjax.spaces.CHUNK_FRAMES): by default the wrist relative to
+the pose the hand is at when the chunk starts (the hand's own frame), or absolute (the paper).
 
     tau [B, N, A] -> LSTM encoder -> h [B, H] (tanh) -> MLP -> mean, logvar [B, D]
     z [B, D] -> MLP -> h_hat [B, H] (tanh) -> LSTM decoder seeded by h_hat, fed h_hat at each of
     the N steps -> tanh -> linear -> tau_hat [B, N, A]
 
 Loss (the paper's, with means instead of sums so gamma does not depend on N, H or A):
-    mean_{n,a} (tau - tau_hat)^2 + mean_h (h - h_hat)^2 + gamma * w(step) * sum_d KL_d,
-each averaged over the batch; w ramps linearly from 0 to 1 over ``kl_warmup`` steps (1 if 0).
+    mean_{n,a} c_a (tau - tau_hat)^2 + mean_h (h - h_hat)^2 + gamma * w(step) * sum_d KL_d,
+each averaged over the batch; w ramps linearly from 0 to 1 over ``kl_warmup`` steps (1 if 0);
+c [A] are per-dimension weights (dexjax.spaces.loss_weights: errors measured against the task's
+tolerances; all ones gives the paper's plain MSE).
 
 The policy uses the frozen decoder: ``decode_fn(params, cfg)(z) -> tau_hat``.
 """
@@ -23,7 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dexjax.spaces import ACTION_DIM
+from dexjax.spaces import ACTION_DIM, check_chunk_frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +43,8 @@ class VAEConfig:
         gamma: KL weight.
         kl_warmup: steps over which the KL weight ramps linearly from 0 to gamma (0 = none).
         action_dim: A, size of one frame (25 for the Faive-like hand).
+        chunk_frame: how chunks hold the wrist (dexjax.spaces.CHUNK_FRAMES): "anchor" (relative
+            to the pose before the chunk's first frame) or "absolute" (world; the paper).
     """
 
     latent_dim: int = 20
@@ -48,8 +54,10 @@ class VAEConfig:
     gamma: float = 1e-3
     kl_warmup: int = 0
     action_dim: int = ACTION_DIM
+    chunk_frame: str = "anchor"
 
     def __post_init__(self):
+        check_chunk_frame(self.chunk_frame, "VAEConfig.chunk_frame")
         for name in ("latent_dim", "chunk_len", "hidden", "action_dim"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -154,15 +162,22 @@ def kl_weight(cfg: VAEConfig, step: jax.Array | int) -> jax.Array:
 
 
 def vae_loss(
-    params: dict, cfg: VAEConfig, tau: jax.Array, key: jax.Array, step: jax.Array | int = 0
+    params: dict,
+    cfg: VAEConfig,
+    tau: jax.Array,
+    key: jax.Array,
+    step: jax.Array | int = 0,
+    weights: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """The paper's loss on a batch of normalised chunks tau [B, N, A].
 
-    Returns (loss, metrics) with metrics: loss, recon (mean squared error per element), hidden
-    (mean squared error of h_hat per element), kl (nats per chunk, batch mean), kl_weight.
+    weights: [A] per-dimension weights of the squared reconstruction error (None = ones).
+    Returns (loss, metrics) with metrics: loss, recon (weighted mean squared error per element),
+    hidden (mean squared error of h_hat per element), kl (nats per chunk, batch mean), kl_weight.
     """
     out = ChunkVAE(cfg).apply({"params": params}, tau, key)
-    recon = jnp.mean((tau - out["tau_hat"]) ** 2)
+    w = jnp.ones(tau.shape[-1], tau.dtype) if weights is None else weights
+    recon = jnp.mean(w * (tau - out["tau_hat"]) ** 2)
     hidden = jnp.mean((out["h"] - out["h_hat"]) ** 2)
     kl = jnp.mean(kl_divergence(out["mean"], out["logvar"]))
     w = kl_weight(cfg, step)

@@ -81,7 +81,11 @@ class DemonstratorConfig:
         place_offset: m, centre of the place region relative to the scene's cube position (x, y).
         place_range: m, half-widths (x, y) of the place region.
         tilt_deg: deg, per-axis half-width of the per-demo tilt of the palm-up orientation.
-        posture_noise_deg: deg, std of the per-demo perturbation of every posture angle.
+        posture_noise_deg: deg, std of the per-demo perturbation of every flexion angle of a
+            posture.
+        abduction_noise_deg: deg, the same for the abduction angles (smaller: the fingers are
+            drawn together to fit between the handle's posts, 80 mm apart, which a person does
+            consistently; 3 deg there makes one grasp in eight miss the handle).
         hand_scale: (min, max) uniform scale of the demonstrator's hand.
         bone_jitter: relative std of each phalanx length (clipped at 2 sigma).
         speed_range: the demo's speed factor is uniform in [1 - r, 1 + r] (durations divided).
@@ -110,8 +114,9 @@ class DemonstratorConfig:
     retreat_height: float = 0.06
     place_offset: tuple[float, float] = (0.12, 0.03)
     place_range: tuple[float, float] = (0.015, 0.015)
-    tilt_deg: float = 3.0
+    tilt_deg: float = 1.5
     posture_noise_deg: float = 3.0
+    abduction_noise_deg: float = 1.0
     hand_scale: tuple[float, float] = (0.92, 1.08)
     bone_jitter: float = 0.03
     speed_range: float = 0.3
@@ -146,6 +151,7 @@ class DemonstratorConfig:
             check(name, len(getattr(self, name)) == 3, "3 entries (x, y, z; m)")
         for name in ("tremor_pos", "tremor_rot", "tremor_joint", "keypoint_sigma",
                      "tag_pos_sigma", "tag_rot_sigma", "posture_noise_deg", "bone_jitter",
+                     "abduction_noise_deg",
                      "tilt_deg", "via_jitter"):
             check(name, getattr(self, name) >= 0, "a number >= 0")
 
@@ -211,10 +217,10 @@ def _durations(cfg: DemonstratorConfig, rng: np.random.Generator, speed: float) 
 
 def demo_postures(cfg: DemonstratorConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """This demonstrator's ``ready`` and ``carry`` postures: the generator's families, each angle
-    perturbed once (posture_noise_deg) and kept within the generator's anatomical limits.
-    Returns {name: [5, 4] rad}."""
+    perturbed once (posture_noise_deg on flexions, abduction_noise_deg on abductions) and kept
+    within the generator's anatomical limits. Returns {name: [5, 4] rad}."""
     lim = np.deg2rad(generator.LIMITS_DEG)
-    sigma = np.deg2rad(cfg.posture_noise_deg)
+    sigma = np.deg2rad([cfg.abduction_noise_deg] + [cfg.posture_noise_deg] * 3)
     return {g: np.clip(generator.POSES_RAD[generator.GRASPS.index(g)]
                        + sigma * rng.standard_normal((5, 4)), lim[..., 0], lim[..., 1])
             for g in ("ready", "carry")}

@@ -40,7 +40,7 @@ import numpy as np
 from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
 from dexjax.sim.cenv import CEnv
-from dexjax.sim.demonstrator import DemonstratorConfig, demonstrate
+from dexjax.sim.demonstrator import DemonstratorConfig, demonstrate, record_object_track
 from dexjax.sim.task import EnvConfig
 
 INDEX = "index.json"
@@ -212,16 +212,20 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
     Returns:
         The index (also written to ``<out_dir>/index.json``).
     """
-    from dexjax.retarget import retarget_batch
+    from dexjax.hand.kinematics import load_hand
+    from dexjax.retarget import retarget_batch, robot_reference
 
     out = Path(out_dir)
     (out / "raw").mkdir(parents=True, exist_ok=True)
     dcfg = cfg.demonstrator
-    motions = [demonstrate(dcfg, cfg.seed + i) for i in range(cfg.num)]
+    robot_frame = np.asarray(robot_reference(load_hand()).frame, float)
+    motions = [demonstrate(dcfg, cfg.seed + i, robot_frame) for i in range(cfg.num)]
+    log(f"made {len(motions)} human demonstrations; retargeting")
+    trajs = retarget_batch(motions)
+    env = CEnv(dcfg.env)
+    motions = [record_object_track(m, t.actions, dcfg, env) for m, t in zip(motions, trajs)]
     for m in motions:
         check_motion(m, dcfg.fps, cfg.min_frames, cfg.max_nan_fraction)
-    log(f"made {len(motions)} demonstrations; retargeting")
-    trajs = retarget_batch(motions)
     names = [m.meta["name"] for m in motions]
     for name, t in zip(names, trajs):
         t.meta["name"] = name

@@ -8,20 +8,26 @@ anchored at a demo frame t (every t = 0 .. T-1 of every demo).
     input:  robot_state[t-L+1 .. t] [L, A] and object_pose[t] [7]; frames before the demo's first
             are the first state repeated, flagged in ``state_pad`` (True = padding);
     target: actions[t-L+n .. t-L+n+N-1] [N, A]; frames outside the demo are the first / last
-            action repeated (holding still), flagged in ``target_pad``.
+            action repeated (holding still), flagged in ``target_pad``; in the policy's
+            chunk_frame: for "anchor", relative to robot_state[t-L+n] (the state sensed just
+            before the chunk's first action, buffer index n - 1: where the closed loop takes
+            the same anchor, dexjax.evaluate.make_plan_fn), clipped into the demo like the
+            states.
 ``Demo.robot_state[t]`` is the state measured before the action of frame t is commanded (as
 dexjax.sim.demos records it), so robot_state[t] follows actions[t-1]: the L states are those
 reached by actions[t-L .. t-1], and the chunk is that action window shifted by n. Its entries
 tau[L-n .. L-n+H-1] (0-based; the paper's tau[L-n+k], k = 1..H) are then actions[t .. t+H-1],
 which the closed loop executes after sensing frame t.
 
-States and actions are normalised with the mean/std the VAE was trained with; the object pose with
-the demos' own mean/std (std clipped at 1e-2), saved with the checkpoint.
+Chunks are normalised with the chunk mean/std the VAE was trained with, input states with the
+prior's state mean/std (both saved with the VAE), the object pose with the demos' own mean/std
+(std clipped at 1e-2); all saved with the checkpoint. Both heads see the same inputs and targets.
 
-Loss: mean over batch, frames and dims of (tau - chunk)^2 where chunk = decoder(pi(.)) for the
-latent head (the frozen VAE decoder: gradients flow only into the policy) and pi(.) for the direct
-head; padded target frames count unless ``loss_on_padding`` is off; plus the style latent's
-KL * weight when that option is on.
+Loss: mean over batch, frames and dims of c_a (tau - chunk)^2 where chunk = decoder(pi(.)) for
+the latent head (the frozen VAE decoder: gradients flow only into the policy) and pi(.) for the
+direct head, c [A] the per-dimension weights of the task's tolerances (dexjax.spaces.
+loss_weights, the same as the VAE's); padded target frames count unless ``loss_on_padding`` is
+off; plus the style latent's KL * weight when that option is on.
 
 The whole run is a pure function: ``make_train(cfg, data, decode)(key)`` (vmap it over seeds);
 ``fit`` runs the same epochs one by one with orbax checkpoints (resume) and an ``eval_fn`` hook
@@ -46,7 +52,7 @@ from flax import struct
 
 from dexjax.configs import from_dict, to_dict
 from dexjax.models.policy import ACTPolicy, PolicyConfig, chunk_from_prediction, init_policy
-from dexjax.spaces import ACTION_DIM
+from dexjax.spaces import ACTION_DIM, Tolerances, chunk_in_frame, loss_weights
 
 STD_FLOOR = 1e-2
 Decoder = Callable[[jax.Array], jax.Array]
@@ -68,6 +74,8 @@ class PolicyTrainConfig:
             parameter snapshots (0 = never).
         checkpoint_every: epochs between checkpoints in ``fit`` (0 = only at the end).
         seed: the run's seed (``fit`` / ``train_policy``; ``make_train`` takes a key).
+        tolerances: the task's tolerances weighing the loss per group of dimensions
+            (dexjax.spaces.Tolerances, as the VAE's; None = plain normalised MSE).
     """
 
     policy: PolicyConfig = PolicyConfig()
@@ -80,6 +88,7 @@ class PolicyTrainConfig:
     eval_every: int = 0
     checkpoint_every: int = 0
     seed: int = 0
+    tolerances: Tolerances | None = Tolerances()
 
     def __post_init__(self):
         if not isinstance(self.policy, PolicyConfig):
@@ -102,16 +111,22 @@ class PolicyTrainConfig:
 
 @struct.dataclass
 class Normalizer:
-    """Per-dimension statistics. action_mean/std [A] (the VAE's, for states and actions);
-    object_mean/std [7] (the demos')."""
+    """Per-dimension statistics. action_mean/std [A]: chunks in their frame (the VAE's);
+    state_mean/std [A]: robot states (the prior's frames); object_mean/std [7] (the demos')."""
 
     action_mean: jax.Array
     action_std: jax.Array
+    state_mean: jax.Array
+    state_std: jax.Array
     object_mean: jax.Array
     object_std: jax.Array
 
     def states(self, x: jax.Array) -> jax.Array:
-        return (x - self.action_mean) / self.action_std
+        return (x - self.state_mean) / self.state_std
+
+    def chunks(self, tau: jax.Array) -> jax.Array:
+        """Chunk in physical units (in its frame) -> normalised."""
+        return (tau - self.action_mean) / self.action_std
 
     def object_pose(self, x: jax.Array) -> jax.Array:
         return (x - self.object_mean) / self.object_std
@@ -123,12 +138,13 @@ class Normalizer:
 
 @struct.dataclass
 class PolicyData:
-    """All demo frames on the device plus the window anchors (no materialised windows).
+    """All demo frames on the device plus the window positions (no materialised windows).
 
-    states, actions: [F, A] normalised; object_pose: [F, 7] normalised; frame: [W] int32 global
-    index of each window's anchor t; first, last: [W] int32 global index of the first and last
-    frame of the anchor's demo."""
+    states, actions: [F, A] physical units (world); object_pose: [F, 7] normalised; frame: [W]
+    int32 global index of each window's latest state t; first, last: [W] int32 global index of
+    the first and last frame of that demo; norm: the Normalizer applied per batch."""
 
+    norm: Normalizer
     states: jax.Array
     actions: jax.Array
     object_pose: jax.Array
@@ -161,20 +177,21 @@ class TrainState:
     epoch: jax.Array
 
 
-def make_normalizer(action_mean, action_std, demos: Sequence) -> Normalizer:
-    """The VAE's action statistics plus the object-pose mean/std of ``demos`` (list of Demo)."""
+def make_normalizer(action_mean, action_std, state_mean, state_std, demos: Sequence) -> Normalizer:
+    """The VAE's chunk and state statistics plus the object-pose mean/std of ``demos``."""
     obj = np.concatenate([np.asarray(d.object_pose, np.float64) for d in demos])
     if not np.all(np.isfinite(obj)):
         raise ValueError("demos: object_pose has NaN or infinite values")
-    mean = np.asarray(action_mean, np.float32)
-    std = np.asarray(action_std, np.float32)
-    if mean.shape != (ACTION_DIM,) or std.shape != (ACTION_DIM,) or np.any(std <= 0):
-        raise ValueError(
-            f"action mean/std: expected [25] with std > 0, got {mean.shape}, {std.shape}"
-        )
+    stats = []
+    for name, mean, std in (("action", action_mean, action_std), ("state", state_mean, state_std)):
+        mean, std = np.asarray(mean, np.float32), np.asarray(std, np.float32)
+        if mean.shape != (ACTION_DIM,) or std.shape != (ACTION_DIM,) or np.any(std <= 0):
+            raise ValueError(
+                f"{name} mean/std: expected [25] with std > 0, got {mean.shape}, {std.shape}"
+            )
+        stats += [jnp.asarray(mean), jnp.asarray(std)]
     return Normalizer(
-        jnp.asarray(mean),
-        jnp.asarray(std),
+        *stats,
         jnp.asarray(obj.mean(0), jnp.float32),
         jnp.asarray(np.maximum(obj.std(0), STD_FLOOR), jnp.float32),
     )
@@ -202,8 +219,9 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
         offset += t
     cat = lambda xs, dt=jnp.float32: jnp.asarray(np.concatenate(xs), dt)
     return PolicyData(
-        states=norm.states(cat(states)),
-        actions=norm.states(cat(actions)),
+        norm=norm,
+        states=cat(states),
+        actions=cat(actions),
         object_pose=norm.object_pose(cat(obj)),
         frame=cat(frame, jnp.int32),
         first=cat(first, jnp.int32),
@@ -233,11 +251,12 @@ def gather_batch(data: PolicyData, cfg: PolicyConfig, widx: jax.Array) -> Batch:
     """The windows ``widx`` [B] (indices into data.frame) as a Batch; jit-able."""
     t = data.frame[widx]
     si, spad, ti, tpad = window_indices(cfg, t, data.first[widx], data.last[widx])
+    anchor = data.states[si[:, cfg.anchor_index]]
     return Batch(
-        states=data.states[si],
+        states=data.norm.states(data.states[si]),
         state_pad=spad,
         object_pose=data.object_pose[t],
-        target=data.actions[ti],
+        target=data.norm.chunks(chunk_in_frame(data.actions[ti], anchor, cfg.chunk_frame)),
         target_pad=tpad,
     )
 
@@ -249,8 +268,10 @@ def policy_loss(
     batch: Batch,
     key: jax.Array,
     train: bool = True,
+    weights: jax.Array | None = None,
 ) -> tuple[jax.Array, dict]:
-    """The BC loss on one batch (see the module docstring). Returns (loss, metrics)."""
+    """The BC loss on one batch (see the module docstring); weights [A] on the squared error of
+    each dimension (None = ones). Returns (loss, metrics)."""
     pc = cfg.policy
     k_drop, k_style = jax.random.split(key)
     pred, kl = ACTPolicy(pc).apply(
@@ -263,7 +284,8 @@ def policy_loss(
         rngs={"dropout": k_drop, "style": k_style},
     )
     tau = chunk_from_prediction(pc, pred, decode)
-    err = jnp.mean((tau - batch.target) ** 2, axis=-1)  # [B, N]
+    c = jnp.ones(tau.shape[-1], tau.dtype) if weights is None else weights
+    err = jnp.mean(c * (tau - batch.target) ** 2, axis=-1)  # [B, N]
     w = jnp.ones_like(err) if cfg.loss_on_padding else (~batch.target_pad).astype(err.dtype)
     mse = jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
     kl = jnp.mean(kl)
@@ -293,9 +315,10 @@ def make_epoch(
     """epoch(state, data, key) -> (state, mean metrics): one shuffled pass over the windows
     (W // B steps of B windows; the remainder is dropped, differently each epoch). Pure."""
     opt = make_optimizer(cfg)
-    grad_fn = jax.value_and_grad(lambda p, b, k: policy_loss(p, cfg, decode, b, k), has_aux=True)
+    grad_fn = jax.value_and_grad(policy_loss, has_aux=True)
 
     def epoch(state: TrainState, data: PolicyData, key: jax.Array):
+        weights = loss_weights(data.norm.action_std, cfg.tolerances)
         w = data.frame.shape[0]
         bsz = min(cfg.batch_size, w)
         steps = w // bsz
@@ -304,7 +327,8 @@ def make_epoch(
 
         def one_step(st, xs):
             widx, k = xs
-            (_, metrics), grads = grad_fn(st.params, gather_batch(data, cfg.policy, widx), k)
+            batch = gather_batch(data, cfg.policy, widx)
+            (_, metrics), grads = grad_fn(st.params, cfg, decode, batch, k, True, weights)
             updates, opt_state = opt.update(grads, st.opt_state, st.params)
             st = st.replace(
                 params=optax.apply_updates(st.params, updates),
@@ -444,7 +468,8 @@ def _norm_from(tree) -> Normalizer:
     return Normalizer(
         **{
             k: jnp.asarray(tree[k])
-            for k in ("action_mean", "action_std", "object_mean", "object_std")
+            for k in ("action_mean", "action_std", "state_mean", "state_std", "object_mean",
+                  "object_std")
         }
     )
 
@@ -582,8 +607,9 @@ def train_policy(
 
     Args:
         demos: a demos folder (``dexjax.sim.demos.load_demos``) or a list of Demo.
-        vae: a VAE results/checkpoint folder (``load_vae``), or (vae_cfg, params, mean, std). The
-            direct head still uses the VAE's mean/std so both heads see the same inputs.
+        vae: a VAE results/checkpoint folder, or its ``dexjax.train.vae.TrainedVAE``. The direct
+            head still uses the VAE's chunk frame and statistics, so both heads see the same
+            inputs and targets.
         out_dir: a results folder: config.json, checkpoints/, tables/policy_loss.csv (+ evals).
     """
     if isinstance(demos, (str, Path)):
@@ -596,8 +622,12 @@ def train_policy(
         from dexjax.train.vae import load_vae
 
         vae = load_vae(vae)
-    vae_cfg, vae_params, mean, std = vae
-    norm = make_normalizer(mean, std, demos)
+    vae_cfg, vae_params = vae.cfg, vae.params
+    if vae_cfg.chunk_frame != cfg.policy.chunk_frame:
+        raise ValueError(f"the VAE's chunk_frame is {vae_cfg.chunk_frame!r} and the policy's "
+                         f"{cfg.policy.chunk_frame!r}; expected the same (the VAE's statistics "
+                         "normalise both heads' chunks)")
+    norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos)
     data = make_policy_data(demos, norm)
     ckpt_dir = None
     rd = None

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +33,7 @@ from flax import struct
 from dexjax.configs import from_dict, to_dict
 from dexjax.models.vae import ChunkVAE, VAEConfig, init_params, kl_divergence, vae_loss
 from dexjax.results import ResultsDir, write_csv
+from dexjax.spaces import Tolerances, loss_weights
 from dexjax.train.checkpoint import Checkpointer, config_differences
 from dexjax.train.metrics import MetricsLog, action_errors, progress
 
@@ -55,6 +56,8 @@ class TrainConfig:
         eval_every: steps between validation passes and checkpoints (a multiple of log_every).
         max_val_windows: validation windows used (evenly spaced over all of them).
         keep_checkpoints: how many checkpoints to keep.
+        tolerances: the task's tolerances that weigh the reconstruction error per group of
+            dimensions (dexjax.spaces.Tolerances; None = the paper's plain normalised MSE).
     """
 
     steps: int = 2000
@@ -70,6 +73,7 @@ class TrainConfig:
     eval_every: int = 500
     max_val_windows: int = 4096
     keep_checkpoints: int = 2
+    tolerances: Tolerances | None = Tolerances()
 
     def __post_init__(self):
         for name in (
@@ -106,12 +110,17 @@ class TrainConfig:
 class VAEData:
     """The prior on the device: frames once, windows as start indices (never materialised).
 
+    A window is N + 1 frames: frame 0 is the anchor, frames 1 .. N the chunk
+    (dexjax.data.windows.gather_chunks), in the VAE's chunk_frame.
+
     Attributes:
-        frames: [F, A] normalised frames of all sequences, concatenated.
+        frames: [F, A] frames of all sequences, concatenated, physical units.
         train_starts: [W] int32 first frame of each training window.
         val_starts: [V] int32 first frame of each validation window.
-        mean: [A] normalisation mean (physical units).
-        std: [A] normalisation std.
+        mean: [A] normalisation mean of the chunks (physical units, in the chunk frame).
+        std: [A] normalisation std of the chunks.
+        state_mean, state_std: [A] mean and std of the prior's frames (absolute robot states),
+            which normalise a policy's state inputs.
     """
 
     frames: jax.Array
@@ -119,6 +128,8 @@ class VAEData:
     val_starts: jax.Array
     mean: jax.Array
     std: jax.Array
+    state_mean: jax.Array
+    state_std: jax.Array
 
 
 @struct.dataclass
@@ -131,17 +142,20 @@ class TrainState:
     key: jax.Array
 
 
-def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int = 4096) -> VAEData:
-    """Windows of ``chunk_len`` frames of a PriorDataset, split by sequence (its ``split``).
+def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int = 4096,
+              chunk_frame: str = "anchor") -> VAEData:
+    """Chunks of ``chunk_len`` frames (and their anchors) of a PriorDataset, split by sequence
+    (its ``split``), with the chunks' normalisation in ``chunk_frame``.
 
     Args:
         prior: a ``dexjax.data.windows.PriorDataset`` (or its folder).
         chunk_len: N.
         stride: frames between training window starts.
         max_val_windows: at most this many validation windows (stride 1, evenly subsampled).
+        chunk_frame: dexjax.spaces.CHUNK_FRAMES.
 
     Raises:
-        ValueError: no training or no validation window of N frames.
+        ValueError: no training or no validation window of N + 1 frames.
     """
     from dexjax.data import windows
 
@@ -150,25 +164,26 @@ def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int 
     split = np.asarray(prior.split)
     train_ids = np.flatnonzero(split == 0)
     val_ids = np.flatnonzero(split == 1)
-    train = np.asarray(windows.window_starts(prior.seq_offsets, train_ids, chunk_len, stride))
-    val = np.asarray(windows.window_starts(prior.seq_offsets, val_ids, chunk_len, 1))
+    train = np.asarray(windows.window_starts(prior.seq_offsets, train_ids, chunk_len + 1, stride))
+    val = np.asarray(windows.window_starts(prior.seq_offsets, val_ids, chunk_len + 1, 1))
     for name, starts, ids in (("training", train, train_ids), ("validation", val, val_ids)):
         if len(starts) == 0:
             raise ValueError(
-                f"the prior has no {name} window of N={chunk_len} frames ({len(ids)} {name} "
+                f"the prior has no {name} window of N + 1 = {chunk_len + 1} frames ({len(ids)} {name} "
                 "sequences); use a shorter chunk_len or a prior with more/longer sequences"
             )
     if len(val) > max_val_windows:
         val = val[np.linspace(0, len(val) - 1, max_val_windows).round().astype(np.int64)]
-    mean = np.asarray(prior.mean, np.float32)
-    std = np.asarray(prior.std, np.float32)
-    frames = windows.normalize(np.asarray(prior.frames, np.float32), mean, std)
+    frames = np.asarray(prior.frames, np.float32)
+    mean, std = windows.chunk_stats(frames, train, chunk_len, chunk_frame)
     return VAEData(
         frames=jnp.asarray(frames, jnp.float32),
         train_starts=jnp.asarray(train, jnp.int32),
         val_starts=jnp.asarray(val, jnp.int32),
         mean=jnp.asarray(mean),
         std=jnp.asarray(std),
+        state_mean=jnp.asarray(prior.mean, jnp.float32),
+        state_std=jnp.asarray(prior.std, jnp.float32),
     )
 
 
@@ -196,12 +211,18 @@ def init_state(cfg: VAEConfig, train_cfg: TrainConfig, key: jax.Array) -> TrainS
     return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=opt_state, key=k_run)
 
 
-def sample_batch(data: VAEData, key: jax.Array, batch_size: int, chunk_len: int) -> jax.Array:
-    """[batch_size, N, A] normalised training windows drawn with replacement."""
-    from dexjax.data.windows import gather_windows
+def chunks_at(data: VAEData, starts: jax.Array, cfg: VAEConfig) -> jax.Array:
+    """[B, N, A] normalised chunks (in cfg.chunk_frame) of the windows at ``starts`` [B]."""
+    from dexjax.data.windows import gather_chunks
 
+    tau = gather_chunks(data.frames, starts, cfg.chunk_len, cfg.chunk_frame)
+    return (tau - data.mean) / data.std
+
+
+def sample_batch(data: VAEData, key: jax.Array, batch_size: int, cfg: VAEConfig) -> jax.Array:
+    """[batch_size, N, A] normalised training chunks drawn with replacement."""
     idx = jax.random.randint(key, (batch_size,), 0, data.train_starts.shape[0])
-    return gather_windows(data.frames, data.train_starts[idx], chunk_len)
+    return chunks_at(data, data.train_starts[idx], cfg)
 
 
 def make_update(
@@ -213,8 +234,9 @@ def make_update(
 
     def update(state: TrainState, data: VAEData) -> tuple[TrainState, dict]:
         k_batch, k_sample = jax.random.split(jax.random.fold_in(state.key, state.step))
-        tau = sample_batch(data, k_batch, train_cfg.batch_size, cfg.chunk_len)
-        grads, metrics = grad_fn(state.params, cfg, tau, k_sample, state.step)
+        tau = sample_batch(data, k_batch, train_cfg.batch_size, cfg)
+        weights = loss_weights(data.std, train_cfg.tolerances)
+        grads, metrics = grad_fn(state.params, cfg, tau, k_sample, state.step, weights)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         metrics = {**metrics, "grad_norm": optax.tree.norm(grads)}
@@ -230,9 +252,7 @@ def evaluate(params: Any, cfg: VAEConfig, data: VAEData) -> dict[str, jax.Array]
     val_joint_rad (mean |error| over the 16 joints, rad), val_wrist_mm (mean |error| per wrist
     coordinate, mm), val_wrist_dist_mm (Euclidean, mm), val_rot_deg (wrist rotation, degrees).
     """
-    from dexjax.data.windows import gather_windows
-
-    tau = gather_windows(data.frames, data.val_starts, cfg.chunk_len)
+    tau = chunks_at(data, data.val_starts, cfg)
     model = ChunkVAE(cfg)
     mean, logvar, h = model.apply({"params": params}, tau, method=ChunkVAE.encode)
     h_hat, tau_hat = model.apply({"params": params}, mean, method=ChunkVAE.decode_hidden)
@@ -279,11 +299,16 @@ def _run_config(cfg: VAEConfig, train_cfg: TrainConfig) -> dict:
     return {"vae": to_dict(cfg), "train": to_dict(train_cfg)}
 
 
+def _extra(state: TrainState, data: VAEData) -> dict:
+    """What a checkpoint keeps beside params and optimiser: step, key and the normalisation."""
+    return {"step": state.step, "key": state.key, "mean": data.mean, "std": data.std,
+            "state_mean": data.state_mean, "state_std": data.state_std}
+
+
 def _save(ckpt: Checkpointer, state: TrainState, data: VAEData, config: dict) -> None:
-    extra = {"step": state.step, "key": state.key, "mean": data.mean, "std": data.std}
     ckpt.save(
         int(state.step),
-        {"params": state.params, "opt_state": state.opt_state, "extra": extra},
+        {"params": state.params, "opt_state": state.opt_state, "extra": _extra(state, data)},
         {"kind": "vae", "config": config},
     )
 
@@ -330,14 +355,15 @@ def train_vae(
                 f"{out_dir} holds a VAE run with another config ({'; '.join(diff)}); use a new "
                 "--out folder or the same settings to resume"
             )
-    data = make_data(prior, cfg.chunk_len, train_cfg.stride, train_cfg.max_val_windows)
+    data = make_data(prior, cfg.chunk_len, train_cfg.stride, train_cfg.max_val_windows,
+                     cfg.chunk_frame)
     state = init_state(cfg, train_cfg, jax.random.PRNGKey(train_cfg.seed))
     if resumed is not None:
         items, _ = ckpt.restore(
             {
                 "params": state.params,
                 "opt_state": state.opt_state,
-                "extra": {"step": state.step, "key": state.key, "mean": data.mean, "std": data.std},
+                "extra": _extra(state, data),
             },
             step=resumed,
         )
@@ -389,10 +415,20 @@ def train_vae(
     return state.params, metrics
 
 
-def load_vae(
-    path: str | Path, step: int | None = None
-) -> tuple[VAEConfig, Any, jax.Array, jax.Array]:
-    """(cfg, params, mean [A], std [A]) of a trained VAE.
+class TrainedVAE(NamedTuple):
+    """A trained VAE: cfg, params, the chunk normalisation mean/std [A] (in cfg.chunk_frame) and
+    the prior's state mean/std [A] (which normalise a policy's state inputs)."""
+
+    cfg: VAEConfig
+    params: Any
+    mean: jax.Array
+    std: jax.Array
+    state_mean: jax.Array
+    state_std: jax.Array
+
+
+def load_vae(path: str | Path, step: int | None = None) -> TrainedVAE:
+    """The TrainedVAE of a results folder.
 
     Args:
         path: a results folder of ``train_vae`` or its checkpoints/ folder.
@@ -407,4 +443,8 @@ def load_vae(
     target = jax.eval_shape(partial(init_params, cfg), jax.random.PRNGKey(0))
     items, _ = ckpt.restore({"params": target, "extra": None}, step=step)
     extra = items["extra"]
-    return cfg, items["params"], jnp.asarray(extra["mean"]), jnp.asarray(extra["std"])
+    if "state_mean" not in extra:
+        raise ValueError(f"{ckpt.directory}: a VAE checkpoint of an older dexjax (no state "
+                         "statistics); train it again with this version")
+    return TrainedVAE(cfg, items["params"],
+                      *(jnp.asarray(extra[k]) for k in ("mean", "std", "state_mean", "state_std")))
