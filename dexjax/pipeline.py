@@ -13,6 +13,7 @@ Scales: "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -23,6 +24,7 @@ from dexjax.data.generator import GeneratorConfig
 from dexjax.data.prior import PriorBuildConfig, build_prior
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import EpochEvaluator, EvalConfig, run_evaluation
+from dexjax.evaluate.cover import CoverConfig, format_cover, vae_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
@@ -72,6 +74,10 @@ class QuickstartConfig:
         if self.vae.chunk_len != self.policy_train.policy.chunk_len:
             raise ValueError(f"vae.chunk_len = {self.vae.chunk_len} but policy chunk_len = "
                              f"{self.policy_train.policy.chunk_len}: the policy decodes VAE chunks")
+        if self.vae.chunk_frame != self.policy_train.policy.chunk_frame:
+            raise ValueError(f"vae.chunk_frame = {self.vae.chunk_frame!r} but policy chunk_frame "
+                             f"= {self.policy_train.policy.chunk_frame!r}: both heads work on the "
+                             "VAE's chunks")
         if self.vae.latent_dim != self.policy_train.policy.latent_dim:
             raise ValueError(f"vae.latent_dim = {self.vae.latent_dim} but policy latent_dim = "
                              f"{self.policy_train.policy.latent_dim}")
@@ -174,7 +180,29 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
     plot_demos(out / "demos", ResultsDir(out / "demos").figure_path("demos"))
     log(f"demos: {len(demos)} of {cfg.demos.num} passed validation")
     timings["demos_s"] = time.perf_counter() - t0
-    return Prepared(vae_dir=out / "vae", demos=demos, env_cfg=task_config(index))
+
+    t0 = _stage(log, "VAE cover: prior coverage, decoder floor and decoded replay on the demos")
+    env_cfg = task_config(index)
+    report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
+    log(format_cover(report))
+    timings["cover_s"] = time.perf_counter() - t0
+    return Prepared(vae_dir=out / "vae", demos=demos, env_cfg=env_cfg)
+
+
+def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: QuickstartConfig,
+              path: Path) -> dict:
+    """``dexjax vae cover`` for the quickstart: the prior's coverage of the demos' hand poses and
+    the VAE's floor and decoded replay (dexjax.evaluate.cover), written to ``path`` (JSON)."""
+    from dexjax.data.coverage import coverage_report
+    from dexjax.data.windows import load_prior
+    from dexjax.train.vae import load_vae
+
+    joints = np.concatenate([np.asarray(d.actions)[:, :16] for d in demos])
+    coverage = coverage_report(load_prior(prior_dir), joints)
+    cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances)
+    report = vae_cover(load_vae(vae_dir), demos, env_cfg, cover_cfg, coverage=coverage)
+    path.write_text(json.dumps(report, indent=2) + "\n")
+    return report
 
 
 def policy_train_config(cfg: QuickstartConfig, head: str, seed: int, **changes
@@ -222,6 +250,7 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     plot_comparison(agg, ev.figure_path("comparison"))
     root.write_summary({**timings, "total_s": sum(timings.values())})
     log("\n" + format_table(agg))
+    log(format_cover(json.loads((out / "vae_cover.json").read_text())))
     return agg
 
 

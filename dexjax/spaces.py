@@ -297,6 +297,27 @@ def chunk_to_world(chunk: jnp.ndarray, anchor: jnp.ndarray, chunk_frame: str) ->
     return from_anchor_frame(chunk, anchor) if chunk_frame == "anchor" else chunk
 
 
+OBJECT_FEATURE_DIM = OBJECT_POSE_DIM + 3
+"""Size of the policy's object input: the object pose [7] (world) and its position in the hand's
+own frame [3]."""
+
+
+def object_features(object_pose: jnp.ndarray, state: jnp.ndarray) -> jnp.ndarray:
+    """What a policy sees of the object: its world pose and where it lies from the hand.
+
+    Args:
+        object_pose: [..., 7] position (m, world) and quaternion (w, x, y, z).
+        state: [..., 25] the robot state sensed with it (only the wrist pose is used).
+
+    Returns:
+        [..., 10]: the object pose, then R_w^T (p_obj - p_wrist) (m, in the wrist's frame), the
+        reach the hand must make, the same wherever the cube stands.
+    """
+    rot = rot6d_to_matrix(state[..., WRIST_ROT6D])
+    rel = jnp.einsum("...ji,...j->...i", rot, object_pose[..., OBJ_POS] - state[..., WRIST_POS])
+    return jnp.concatenate([object_pose, rel], axis=-1)
+
+
 # ----------------------------------------------------------------------------- loss weights
 
 

@@ -1,5 +1,6 @@
-"""`dexjax vae train|analyze`: train the chunk VAE on a prior (resuming from the last checkpoint
-in --out), or run the latent analysis of a trained VAE on one trajectory."""
+"""`dexjax vae train|analyze|cover`: train the chunk VAE on a prior (resuming from the last
+checkpoint in --out), run the latent analysis of a trained VAE on one trajectory, or measure how
+well its decoder covers a demo dataset (dexjax.evaluate.cover)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,13 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from dexjax.configs import add_dataclass_args, dataclass_from_args, from_dict
 
 
 def register(subparsers) -> None:
+    from dexjax.evaluate.cover import CoverConfig
     from dexjax.models.vae import VAEConfig
     from dexjax.train.vae import TrainConfig
 
@@ -33,6 +37,15 @@ def register(subparsers) -> None:
         help="keep the wrist of the input (e.g. a sequence without wrist motion)",
     )
     a.set_defaults(func=_analyze)
+    c = sub.add_parser("cover", help="decoder floor (best z per chunk) and decoded open-loop "
+                                     "replay of the validated demos, with the prior's coverage")
+    c.add_argument("--vae", required=True, help="results folder of `dexjax vae train`")
+    c.add_argument("--demos", required=True, help="demos folder (dexjax demos make)")
+    c.add_argument("--prior", default=None,
+                   help="the prior the VAE was trained on (default: the one its config names)")
+    c.add_argument("--out", required=True, help="the JSON report to write")
+    add_dataclass_args(c, CoverConfig)
+    c.set_defaults(func=_cover)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -59,4 +72,33 @@ def _analyze(args: argparse.Namespace) -> int:
 
     summary = analyze_trajectory(args.vae, args.trajectory, args.out, hand_only=args.hand_only)
     print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cover(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from dexjax.data.coverage import coverage_report
+    from dexjax.data.windows import load_prior
+    from dexjax.evaluate.cover import CoverConfig, format_cover, vae_cover
+    from dexjax.sim.demos import load_demos, task_config
+    from dexjax.train.vae import load_vae
+
+    out = Path(args.out)
+    if out.suffix != ".json" or not out.parent.is_dir():
+        raise SystemExit(f"--out {out}: expected a .json file in an existing folder")
+    vae = load_vae(args.vae)
+    prior = args.prior or json.loads((Path(args.vae) / "config.json").read_text()).get("prior")
+    if not prior:
+        raise SystemExit(f"{args.vae}: its config names no prior; pass --prior DIR")
+    demos, index = load_demos(args.demos)
+    cfg = dataclass_from_args(CoverConfig(), args)
+    policy = dataclasses.replace(cfg.policy, chunk_len=vae.cfg.chunk_len,
+                                 chunk_frame=vae.cfg.chunk_frame, latent_dim=vae.cfg.latent_dim)
+    cfg = dataclasses.replace(cfg, policy=policy)
+    joints = np.concatenate([np.asarray(d.actions)[:, :16] for d in demos])
+    coverage = coverage_report(load_prior(prior), joints)
+    report = vae_cover(vae, demos, task_config(index), cfg, coverage=coverage)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    print(format_cover(report))
     return 0

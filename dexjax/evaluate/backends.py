@@ -22,7 +22,7 @@ from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import rollout, rollout_python
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
-from dexjax.spaces import chunk_to_world
+from dexjax.spaces import chunk_to_world, object_features
 
 BACKENDS = ("mjx", "c")
 
@@ -80,7 +80,7 @@ def make_plan_fn(policy) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Arra
             params,
             decode,
             norm.states(buffer)[None],
-            norm.object_pose(object_pose)[None],
+            norm.object_pose(object_features(object_pose, buffer[-1]))[None],
             pad[None],
         )
         return chunk_to_world(norm.actions_back(tau[0]), buffer[cfg.anchor_index],

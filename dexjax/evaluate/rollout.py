@@ -179,26 +179,46 @@ def rollout_python(
     Returns:
         {"actions": [T, A], "states": [T, A], "plans": [P, N, A]} as numpy arrays.
     """
+    batch_plan = lambda b, o, p: np.asarray(plan_fn(b[0], o[0], p[0]))[None]
+    out = rollout_python_batch(cfg, batch_plan, [env], num_steps, real_robot)
+    return {k: v[0] for k, v in out.items()}
+
+
+def rollout_python_batch(
+    cfg: PolicyConfig, plan_fn: Callable, envs: list, num_steps: int, real_robot: bool = False
+) -> dict[str, np.ndarray]:
+    """``rollout_python`` over several envs in lockstep, with one batched plan call per plan:
+    plan_fn(buffers [B, L, A], object_poses [B, 7], pads [B, L]) -> taus [B, N, A].
+
+    Returns:
+        {"actions": [B, T, A], "states": [B, T, A], "plans": [B, P, N, A]} as numpy arrays.
+    """
     _check(cfg, num_steps)
-    s, o = (np.asarray(x) for x in env.observe())
-    buffer = [s] * cfg.past_len
+    obs = [tuple(np.asarray(x) for x in env.observe()) for env in envs]
+    buffers = [[s] * cfg.past_len for s, _ in obs]
+    objs = [o for _, o in obs]
     count = 1
     actions, states, plans = [], [], []
     start = cfg.execute_start
     while len(actions) < num_steps:
-        pad = np.arange(cfg.past_len) < cfg.past_len - count
-        tau = np.asarray(plan_fn(np.stack(buffer), o, pad))
+        pad = np.broadcast_to(np.arange(cfg.past_len) < cfg.past_len - count,
+                              (len(envs), cfg.past_len))
+        tau = np.asarray(plan_fn(np.stack([np.stack(b) for b in buffers]), np.stack(objs), pad))
         plans.append(tau)
         for k in range(1, cfg.execute + 1):  # Algorithm 1: tau[L - n + k], 1-based
             if len(actions) == num_steps:
                 break
-            a = tau[start + k - 1]
-            env.step(a)
-            s, o = (np.asarray(x) for x in env.observe())
-            if real_robot:
-                s = a.astype(buffer[0].dtype)
-            buffer = buffer[1:] + [s]
+            a = tau[:, start + k - 1]
+            sensed = []
+            for i, env in enumerate(envs):
+                env.step(a[i])
+                s, objs[i] = (np.asarray(x) for x in env.observe())
+                if real_robot:
+                    s = a[i].astype(buffers[i][0].dtype)
+                buffers[i] = buffers[i][1:] + [s]
+                sensed.append(s)
             count = min(count + 1, cfg.past_len)
             actions.append(a)
-            states.append(s)
-    return {"actions": np.stack(actions), "states": np.stack(states), "plans": np.stack(plans)}
+            states.append(np.stack(sensed))
+    return {"actions": np.stack(actions, 1), "states": np.stack(states, 1),
+            "plans": np.stack(plans, 1)}

@@ -4,7 +4,7 @@ Shape letters: B batch, L past robot states (``past_len``), N chunk length, D la
 VAE, A = 25 action dims, E = d_model.
 
     states [B, L, A] --Dense--> L tokens \
-    object pose [B, 7] --Dense--> 1 token  +-- + learned position embeddings -> encoder (pre-LN)
+    object [B, 10] --Dense--> 1 token     +-- + learned position embeddings -> encoder (pre-LN)
     (optional ACT style latent)  -> 1 token /                                        |
     learned queries [Q, E] -> decoder (self-attention, cross-attention to the encoder) -> head
 
@@ -37,7 +37,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dexjax.spaces import ACTION_DIM, OBJECT_POSE_DIM, check_chunk_frame
+from dexjax.spaces import ACTION_DIM, OBJECT_FEATURE_DIM, check_chunk_frame
 
 HEADS = ("latent", "direct")
 
@@ -65,7 +65,8 @@ class PolicyConfig:
             zero at inference); off by default.
         style_dim: size of the style latent.
         style_kl_weight: KL weight of the style latent (ACT: 10).
-        action_dim: A; object_dim: size of the object pose.
+        action_dim: A; object_dim: size of the object input (dexjax.spaces.object_features:
+            the object pose and its position in the hand's frame).
         chunk_frame: how the chunk holds the wrist (dexjax.spaces.CHUNK_FRAMES), the VAE's:
             "anchor" = relative to the sensed state from which the chunk starts (``anchor_index``
             of the state buffer), "absolute" = world (the paper).
@@ -87,7 +88,7 @@ class PolicyConfig:
     style_dim: int = 32
     style_kl_weight: float = 10.0
     action_dim: int = ACTION_DIM
-    object_dim: int = OBJECT_POSE_DIM
+    object_dim: int = OBJECT_FEATURE_DIM
     chunk_frame: str = "anchor"
 
     def __post_init__(self):
@@ -271,7 +272,8 @@ class ACTPolicy(nn.Module):
 
         Args:
             states: [B, L, A] normalised past robot states, oldest first.
-            object_pose: [B, 7] normalised object pose.
+            object_pose: [B, object_dim] normalised object features
+                (dexjax.spaces.object_features).
             state_pad: [B, L] bool, True where the state is padding (not attended to).
             target: [B, N, A] normalised target chunk; used only by the style latent in training.
             train: dropout on, and the style latent sampled from its posterior (needs the
@@ -362,7 +364,7 @@ def predict_chunk(
     Args:
         decode: the frozen VAE decoder z [B, D] -> tau [B, N, A] (needed for the latent head;
             ignored for the direct head).
-        states: [B, L, A]; object_pose: [B, 7]; state_pad: [B, L] bool.
+        states: [B, L, A]; object_pose: [B, object_dim] features; state_pad: [B, L] bool.
 
     Returns:
         tau: [B, N, A] normalised.

@@ -17,7 +17,7 @@ Path of every demo (simulated or recorded alike, from a HandMotion with an objec
    position. Failures are reported in index.json and excluded from ``load_demos``.
 
 The task (paper): the goal is the mean final object position of the passed demos, the start pose
-the mean first action (rot6d re-orthonormalised). ``task_config(index)`` gives the EnvConfig.
+the mean first action (rot6d re-orthonormalised), the episode 1.1 x the demos' (aligned) length. ``task_config(index)`` gives the EnvConfig.
 
 On disk, ``<dir>/``:
     index.json               config, goal, start action, reference, one record per demo
@@ -277,8 +277,11 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
         save(out / r["file"], demo)
         save(out / r["raw"], motions[i])
         save(out / r["retargeted"], trajs[i])
+    # an episode lasts as long as the demos (aligned to one length) and a tenth more
+    episode_len = max(dcfg.env.episode_len, math.ceil(1.1 * len(acts[0])))
     task = dataclasses.replace(dcfg.env, goal_pos=tuple(float(x) for x in goal),
-                               start_action=tuple(float(x) for x in start))
+                               start_action=tuple(float(x) for x in start),
+                               episode_len=episode_len)
     index = {
         "version": 1, "fps": cfg.fps, "num_demos": len(records), "num_passed": len(passed),
         "num_success": sum(r["success"] for r in records),

@@ -52,7 +52,7 @@ from flax import struct
 
 from dexjax.configs import from_dict, to_dict
 from dexjax.models.policy import ACTPolicy, PolicyConfig, chunk_from_prediction, init_policy
-from dexjax.spaces import ACTION_DIM, Tolerances, chunk_in_frame, loss_weights
+from dexjax.spaces import ACTION_DIM, Tolerances, chunk_in_frame, loss_weights, object_features
 
 STD_FLOOR = 1e-2
 Decoder = Callable[[jax.Array], jax.Array]
@@ -112,7 +112,8 @@ class PolicyTrainConfig:
 @struct.dataclass
 class Normalizer:
     """Per-dimension statistics. action_mean/std [A]: chunks in their frame (the VAE's);
-    state_mean/std [A]: robot states (the prior's frames); object_mean/std [7] (the demos')."""
+    state_mean/std [A]: robot states (the prior's frames); object_mean/std [10] of the object
+    features (dexjax.spaces.object_features; the demos')."""
 
     action_mean: jax.Array
     action_std: jax.Array
@@ -140,7 +141,7 @@ class Normalizer:
 class PolicyData:
     """All demo frames on the device plus the window positions (no materialised windows).
 
-    states, actions: [F, A] physical units (world); object_pose: [F, 7] normalised; frame: [W]
+    states, actions: [F, A] physical units (world); object_pose: [F, 10] normalised object features (with the state of their frame); frame: [W]
     int32 global index of each window's latest state t; first, last: [W] int32 global index of
     the first and last frame of that demo; norm: the Normalizer applied per batch."""
 
@@ -159,7 +160,7 @@ class PolicyData:
 
 @struct.dataclass
 class Batch:
-    """states [B, L, A], state_pad [B, L] bool, object_pose [B, 7], target [B, N, A],
+    """states [B, L, A], state_pad [B, L] bool, object_pose [B, 10] (object features), target [B, N, A],
     target_pad [B, N] bool; all normalised."""
 
     states: jax.Array
@@ -177,9 +178,16 @@ class TrainState:
     epoch: jax.Array
 
 
+def demo_object_features(demo) -> np.ndarray:
+    """[T, 10] the policy's object input at every frame of a demo: object_features of the
+    object pose and the robot state sensed with it."""
+    return np.asarray(object_features(jnp.asarray(demo.object_pose, jnp.float32),
+                                      jnp.asarray(demo.robot_state, jnp.float32)))
+
+
 def make_normalizer(action_mean, action_std, state_mean, state_std, demos: Sequence) -> Normalizer:
     """The VAE's chunk and state statistics plus the object-pose mean/std of ``demos``."""
-    obj = np.concatenate([np.asarray(d.object_pose, np.float64) for d in demos])
+    obj = np.concatenate([demo_object_features(d) for d in demos]).astype(np.float64)
     if not np.all(np.isfinite(obj)):
         raise ValueError("demos: object_pose has NaN or infinite values")
     stats = []
@@ -212,7 +220,7 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
                 raise ValueError(f"demo {i} ({d.meta.get('name', '?')}): {name} has NaN values")
         states.append(np.asarray(d.robot_state, np.float32))
         actions.append(np.asarray(d.actions, np.float32))
-        obj.append(np.asarray(d.object_pose, np.float32))
+        obj.append(demo_object_features(d))
         frame.append(offset + np.arange(t))
         first.append(np.full(t, offset))
         last.append(np.full(t, offset + t - 1))
@@ -670,20 +678,3 @@ def trained_from_result(
     if cfg.policy.head == "direct":
         vae_cfg, vae_params = None, None
     return TrainedPolicy(cfg, params, norm, vae_cfg, vae_params)
-
-
-def vae_floor(data: PolicyData, cfg: PolicyConfig, vae_cfg, vae_params, batch: int = 1024) -> float:
-    """Mean squared error (normalised units, per element) of the VAE's own reconstruction
-    decode(encode_mean(tau)) of every training target chunk: how well the frozen decoder covers
-    the demos. The latent head's loss cannot be expected to go far below it; a value near the
-    data's variance means the prior does not cover the task's motions."""
-    from dexjax.models.vae import reconstruct
-
-    rec = jax.jit(lambda t: reconstruct(vae_params, vae_cfg, t))
-    total, count = 0.0, 0
-    for lo in range(0, data.num_windows, batch):
-        widx = jnp.arange(lo, min(lo + batch, data.num_windows))
-        tau = gather_batch(data, cfg, widx).target
-        total += float(jnp.sum((rec(tau) - tau) ** 2))
-        count += int(tau.size)
-    return total / count

@@ -1,0 +1,111 @@
+"""Chunks in the hand's own frame (dexjax.spaces.to_anchor_frame and friends) and the loss
+weights in tolerances: round trips, rigid-motion invariance (of the relative chunk and of the
+VAE's code), an analytic case, and the weights' physical meaning."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from dexjax import spaces
+from dexjax.models.vae import VAEConfig, encode_fn, init_params
+
+
+def random_chunk(rng: np.random.Generator, n: int = 15) -> np.ndarray:
+    """[n, 25] actions: random joints, a wandering wrist (m) and random rotations (rot6d)."""
+    q = rng.uniform(-1, 1.5, (n, 16))
+    pos = np.cumsum(rng.normal(0, 0.01, (n, 3)), axis=0) + rng.uniform(-0.3, 0.3, 3)
+    rot = Rotation.random(n, random_state=int(rng.integers(1 << 30))).as_matrix()
+    return np.concatenate([q, pos, rot[:, :, 0], rot[:, :, 1]], axis=1).astype(np.float32)
+
+
+def rigid(chunk: np.ndarray, r: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The chunk's wrist poses moved by x -> r x + t (scipy/numpy, independent of dexjax)."""
+    rot = np.stack([chunk[:, 19:22], chunk[:, 22:25], np.cross(chunk[:, 19:22], chunk[:, 22:25])],
+                   axis=-1)
+    new = r @ rot
+    pos = chunk[:, 16:19] @ r.T + t
+    return np.concatenate([chunk[:, :16], pos, new[:, :, 0], new[:, :, 1]], axis=1)
+
+
+def test_round_trip_and_anchor_at_identity():
+    rng = np.random.default_rng(0)
+    chunk, anchor = random_chunk(rng), random_chunk(rng, 1)[0]
+    rel = spaces.to_anchor_frame(jnp.asarray(chunk), jnp.asarray(anchor))
+    back = spaces.from_anchor_frame(rel, jnp.asarray(anchor))
+    np.testing.assert_allclose(np.asarray(back), chunk, atol=2e-6)
+    np.testing.assert_array_equal(np.asarray(rel[:, :16]), chunk[:, :16])  # joints untouched
+    # the anchor itself, in its own frame, is the identity pose at the origin
+    own = np.asarray(spaces.to_anchor_frame(jnp.asarray(anchor), jnp.asarray(anchor)))
+    np.testing.assert_allclose(own[16:], [0, 0, 0, 1, 0, 0, 0, 1, 0], atol=2e-6)
+
+
+def test_analytic_case():
+    """An anchor at p = (1, 2, 3) turned 90 deg about z (its x axis is world +y): a wrist 1 m
+    along world +y of it, with the same orientation, is at (1, 0, 0) and the identity in the
+    anchor's frame."""
+    r_a = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    anchor = np.concatenate([np.zeros(16), [1, 2, 3], r_a[:, 0], r_a[:, 1]])
+    act = anchor.copy()
+    act[16:19] = [1, 3, 3]  # 1 m along world +y = the anchor's own +x
+    rel = np.asarray(spaces.to_anchor_frame(jnp.asarray(act), jnp.asarray(anchor)))
+    np.testing.assert_allclose(rel[16:19], [1, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(rel[19:25], [1, 0, 0, 0, 1, 0], atol=1e-6)
+
+
+def test_rigid_motion_gives_the_same_relative_chunk_and_code():
+    rng = np.random.default_rng(1)
+    cfg = VAEConfig(latent_dim=4, chunk_len=15, hidden=16, mlp=(16,))
+    params = init_params(cfg, jax.random.PRNGKey(0))
+    enc = jax.jit(encode_fn(params, cfg))
+    for _ in range(3):
+        window = random_chunk(rng, 16)  # anchor + chunk
+        r = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+        t = rng.uniform(-1, 1, 3)
+        moved = rigid(window, r, t).astype(np.float32)
+        rel = spaces.chunk_in_frame(jnp.asarray(window[1:]), jnp.asarray(window[0]), "anchor")
+        rel_m = spaces.chunk_in_frame(jnp.asarray(moved[1:]), jnp.asarray(moved[0]), "anchor")
+        np.testing.assert_allclose(np.asarray(rel_m), np.asarray(rel), atol=2e-5)
+        z = enc(rel[None])[0]
+        z_m = enc(rel_m[None])[0]
+        np.testing.assert_allclose(np.asarray(z_m), np.asarray(z), atol=1e-4)
+        # the absolute representation is not invariant: the moved chunk has another code
+        z_abs = enc(jnp.asarray(window[1:])[None])[0]
+        z_abs_m = enc(jnp.asarray(moved[1:])[None])[0]
+        assert float(jnp.max(jnp.abs(z_abs - z_abs_m))) > 1e-3
+
+
+def test_batched_chunks_with_one_anchor_each():
+    rng = np.random.default_rng(2)
+    chunks = np.stack([random_chunk(rng, 5) for _ in range(4)])
+    anchors = np.stack([random_chunk(rng, 1)[0] for _ in range(4)])
+    batched = np.asarray(spaces.to_anchor_frame(jnp.asarray(chunks), jnp.asarray(anchors)))
+    for i in range(4):
+        one = spaces.to_anchor_frame(jnp.asarray(chunks[i]), jnp.asarray(anchors[i]))
+        np.testing.assert_allclose(batched[i], np.asarray(one), atol=1e-6)
+    np.testing.assert_array_equal(
+        np.asarray(spaces.chunk_in_frame(jnp.asarray(chunks), jnp.asarray(anchors), "absolute")),
+        chunks)
+    with pytest.raises(ValueError, match="chunk_frame"):
+        spaces.chunk_in_frame(jnp.asarray(chunks), jnp.asarray(anchors), "world")
+    with pytest.raises(ValueError, match="anchor"):
+        spaces.to_anchor_frame(jnp.asarray(chunks), jnp.zeros((4, 24)))
+
+
+def test_loss_weights_measure_errors_in_tolerances():
+    """With weights (std / tol)^2 (mean 1), a normalised error of one tolerance in any group
+    costs the same: 1 cm of wrist = 2 x 5 mm tolerance costs what 0.08 rad of joint does."""
+    std = np.concatenate([np.full(16, 0.4), np.full(3, 0.02), np.full(6, 0.1)]).astype(np.float32)
+    tol = spaces.Tolerances(joint_rad=0.04, wrist_m=0.005, rot_rad=0.035)
+    w = np.asarray(spaces.loss_weights(jnp.asarray(std), tol))
+    assert w.mean() == pytest.approx(1.0, rel=1e-6)
+    cost = lambda dim, err_phys: w[dim] * (err_phys / std[dim]) ** 2
+    assert cost(16, 0.01) == pytest.approx(cost(0, 0.08), rel=1e-5)
+    assert cost(20, 0.07) == pytest.approx(cost(3, 0.08), rel=1e-5)
+    np.testing.assert_array_equal(np.asarray(spaces.loss_weights(jnp.asarray(std), None)),
+                                  np.ones(25))
+    with pytest.raises(ValueError, match="wrist_m"):
+        spaces.Tolerances(wrist_m=0.0)
