@@ -34,11 +34,13 @@ def build_policy(head: str, paper: bool) -> tp.TrainedPolicy:
     vcfg = VAEConfig(latent_dim=pc.latent_dim, chunk_len=pc.chunk_len, hidden=256 if paper else 128)
     cfg = tp.PolicyTrainConfig(policy=pc)
     params = tp.init_state(cfg, jax.random.PRNGKey(0)).params
-    norm = tp.Normalizer(
+    norm = tp.Normalizer(  # chunks, states, object input (throughput does not depend on them)
         np.zeros(25, np.float32),
         np.ones(25, np.float32),
-        np.zeros(7, np.float32),
-        np.ones(7, np.float32),
+        np.zeros(25, np.float32),
+        np.ones(25, np.float32),
+        np.zeros(pc.object_dim, np.float32),
+        np.ones(pc.object_dim, np.float32),
     )
     if head == "direct":
         return tp.TrainedPolicy(cfg, params, norm)

@@ -128,7 +128,8 @@ def test_end_to_end_recording_to_policy_data(recorded, tmp_path):
     demo = Demo(actions=acts[0], robot_state=robot, object_pose=objs[0], fps=dcfg.fps,
                 meta={"name": motion.meta["name"]})
     check_demo(demo, dcfg.fps)
-    norm = make_normalizer(np.zeros(ACTION_DIM), np.ones(ACTION_DIM), [demo])
+    norm = make_normalizer(np.zeros(ACTION_DIM), np.ones(ACTION_DIM), np.zeros(ACTION_DIM),
+                           np.ones(ACTION_DIM), [demo])
     data = make_policy_data([demo], norm)
     assert data.states.shape == (demo.num_frames, ACTION_DIM)
     assert np.isfinite(np.asarray(data.object_pose)).all()

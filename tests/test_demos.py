@@ -10,11 +10,10 @@ from dexjax.data.containers import Demo, HandMotion, Trajectory, save
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import (
     PHASES,
-    PLAN_RATE,
     DemonstratorConfig,
     demonstrate,
-    human_keypoints,
     make_plan,
+    record_object_track,
 )
 from dexjax.sim.demos import (
     DemosConfig,
@@ -28,11 +27,31 @@ from dexjax.spaces import FINGER_KEYPOINTS, FINGERS
 
 
 @pytest.fixture(scope="module")
-def motion():
-    return demonstrate(DemonstratorConfig(), seed=4)
+def robot_frame():
+    """The robot's hand frame at q = 0 (what dexjax.sim.demos.make_demos passes)."""
+    from dexjax.hand.kinematics import load_hand
+    from dexjax.retarget import robot_reference
+
+    return np.asarray(robot_reference(load_hand()).frame, float)
+
+
+@pytest.fixture(scope="module")
+def motion(robot_frame):
+    """One demo as make_demos makes it: the human motion, retargeted, and the object's track
+    from replaying that in the physics. Returns (motion without, motion with the track)."""
+    from dexjax.retarget import retarget_batch
+
+    cfg = DemonstratorConfig()
+    raw = demonstrate(cfg, 4, robot_frame)
+    traj = retarget_batch([raw])[0]
+    return raw, record_object_track(raw, traj.actions, cfg, CEnv(cfg.env))
 
 
 def test_demonstration_looks_like_a_recording(motion):
+    raw, motion = motion
+    assert raw.object_pose is None  # the human motion alone: the track comes from the physics
+    np.testing.assert_array_equal(motion.keypoints, raw.keypoints)
+    np.testing.assert_array_equal(motion.wrist_pos, raw.wrist_pos)
     assert motion.fps == 25.0
     t = motion.num_frames
     assert motion.keypoints.shape == (t, 21, 3) and motion.object_pose.shape == (t, 7)
@@ -46,41 +65,58 @@ def test_demonstration_looks_like_a_recording(motion):
     assert sorted(set(motion.meta["phase"])) == list(range(len(PHASES)))
 
 
-def test_seeds_are_reproducible_and_differ():
-    a, b = demonstrate(seed=7), demonstrate(seed=7)
+def test_seeds_are_reproducible_and_differ(robot_frame):
+    cfg = DemonstratorConfig()
+    a, b = demonstrate(cfg, 7, robot_frame), demonstrate(cfg, 7, robot_frame)
     np.testing.assert_array_equal(a.keypoints, b.keypoints)
-    c = demonstrate(seed=8)
+    np.testing.assert_array_equal(a.wrist_quat, b.wrist_quat)
+    c = demonstrate(cfg, 8, robot_frame)
     assert a.num_frames != c.num_frames or not np.allclose(a.wrist_pos, c.wrist_pos)
 
 
-def test_human_keypoints_scale_bones_exactly():
-    """Every finger bone gets the finger's factor, every palm vector the palm's (closed form)."""
-    cfg = DemonstratorConfig()
-    rng = np.random.default_rng(0)
-    robot = rng.normal(size=(3, 21, 3))
-    human = human_keypoints(robot, cfg)
-    for f, s in zip(FINGERS, cfg.human_finger_scale):
-        idx = list(FINGER_KEYPOINTS[f])
-        np.testing.assert_allclose(np.diff(human[:, idx], axis=1), s * np.diff(robot[:, idx], axis=1))
-        np.testing.assert_allclose(human[:, idx[0]], cfg.human_palm_scale * robot[:, idx[0]])
+def test_keypoints_are_the_demonstrators_skeleton_exactly(robot_frame):
+    """Without glove noise every finger bone of every frame has the length of the demo's
+    skeleton and every base its place (closed form: the bones are unit directions times
+    lengths); the skeleton is the generator's scaled by the hand's factor, each phalanx
+    jittered by at most 2 bone_jitter; without tag jitter the wrist is the plan's palm."""
+    from dexjax.data import generator
+
+    cfg = DemonstratorConfig(keypoint_sigma=0.0, tag_pos_sigma=0.0)
+    for seed in (0, 3):
+        m = demonstrate(cfg, seed, robot_frame)
+        plan = make_plan(cfg, np.random.default_rng(seed), CEnv(cfg.env))  # the demo's own
+        assert len(plan.palm_pos) == m.num_frames
+        for f, (base, bones) in enumerate(zip(plan.bases, plan.bones)):
+            idx = list(FINGER_KEYPOINTS[FINGERS[f]])
+            np.testing.assert_allclose(m.keypoints[:, idx[0]], np.tile(base, (m.num_frames, 1)),
+                                       atol=1e-12)
+            lengths = np.linalg.norm(np.diff(m.keypoints[:, idx], axis=1), axis=-1)
+            np.testing.assert_allclose(lengths, np.tile(bones, (m.num_frames, 1)), rtol=1e-9)
+        scale = m.meta["hand_scale"]
+        assert cfg.hand_scale[0] <= scale <= cfg.hand_scale[1]
+        np.testing.assert_allclose(plan.bases, generator.BASES * scale, rtol=1e-12)
+        rel = plan.bones / (generator.BONES * scale) - 1.0
+        assert np.all(np.abs(rel) <= 2 * cfg.bone_jitter + 1e-12)
+        np.testing.assert_allclose(m.wrist_pos, plan.palm_pos, atol=1e-12)
 
 
 def test_plan_timing_follows_the_speed_factor():
-    cfg = DemonstratorConfig(pause_prob=0.0, tremor_pos=0.0, tremor_rot=0.0, tremor_joint=0.0)
+    cfg = DemonstratorConfig(pause_prob=0.0, tremor_pos=0.0, tremor_rot=0.0, tremor_joint=0.0,
+                             insert_jitter=(0.0, 0.0, 0.0), start_jitter=(0.0, 0.0, 0.0))
     env = CEnv(cfg.env)
-    nominal = (sum(cfg.grasp.durations) - cfg.grasp.hold_s + cfg.carry_pause_s + cfg.carry_s
-               + cfg.lower_s + cfg.release_s + cfg.withdraw_s + cfg.retreat_s)
+    nominal = sum(cfg.durations)
     for seed in range(5):
         plan = make_plan(cfg, np.random.default_rng(seed), env)
-        dur = len(plan.actions) / PLAN_RATE
+        dur = len(plan.palm_pos) / cfg.fps
         lo = nominal * (1 - cfg.phase_jitter) / plan.speed
         hi = nominal * (1 + cfg.phase_jitter) / plan.speed
         assert lo - 0.1 <= dur <= hi + 0.1
         assert np.all(np.diff(plan.phase) >= 0)
-        np.testing.assert_allclose(plan.actions[0, 16:19] - plan.cube_pos,
-                                   np.asarray(cfg.grasp.insert_offset)
-                                   + [0, cfg.grasp.pre_insert_dy, 0]
-                                   + np.asarray(cfg.grasp.start_offset), atol=1e-6)
+        assert len(plan.angles) == len(plan.phase) == len(plan.palm_pos)
+        np.testing.assert_allclose(plan.palm_pos[0] - plan.cube_pos,
+                                   np.asarray(cfg.insert_offset)
+                                   + [0, cfg.pre_insert_dy, 0]
+                                   + np.asarray(cfg.start_offset), atol=1e-6)
 
 
 def _motion(t=60, fps=25.0, name="demo_x", **over):
@@ -186,7 +222,9 @@ def test_config_validation():
         with pytest.raises(ValueError, match="DemosConfig"):
             DemosConfig(**bad)
     with pytest.raises(ValueError, match="DemonstratorConfig.fps"):
-        DemonstratorConfig(fps=40.0)
+        DemonstratorConfig(fps=0.0)
+    with pytest.raises(ValueError, match="DemonstratorConfig.durations"):
+        DemonstratorConfig(durations=DemonstratorConfig().durations[:-1])
     with pytest.raises(dataclasses.FrozenInstanceError):
         DemosConfig().num = 3
 
@@ -194,10 +232,21 @@ def test_config_validation():
 @pytest.mark.slow
 def test_make_demos_small_dataset(tmp_path):
     """End to end: demonstrator -> retarget -> preprocessing -> validation -> files; failures
-    (forced by a tight tolerance) are reported and excluded."""
+    (forced by a tight tolerance) are reported and excluded. The tight tolerance lies between
+    the smallest and the largest replay error of the same demos (a first run at the default
+    tolerance; the pipeline is deterministic), so some demos pass and some fail."""
     from dexjax.sim.demos import make_demos, task_config
 
-    idx = make_demos(DemosConfig(num=3, validate_tol=0.004), tmp_path, log=lambda *_: None)
+    first = make_demos(DemosConfig(num=3), tmp_path / "default", log=lambda *_: None)
+    errs = sorted(r["replay_error"] for r in first["demos"] if r["lifted"] and not r["nan"])
+    assert len(errs) >= 2 and errs[0] < errs[-1], first["demos"]
+    tol = 0.5 * (errs[0] + errs[-1])
+    tmp_path = tmp_path / "tight"
+    idx = make_demos(DemosConfig(num=3, validate_tol=tol), tmp_path, log=lambda *_: None)
+    assert 1 <= idx["num_passed"] < 3
+    assert [r["passed"] for r in idx["demos"]] == [
+        r["lifted"] and not r["nan"] and r["replay_error"] < tol for r in first["demos"]
+    ]
     demos, index = load_demos(tmp_path)
     assert len(demos) == index["num_passed"] == len(index["passed"])
     assert len(index["failed"]) == 3 - index["num_passed"]

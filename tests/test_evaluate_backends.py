@@ -36,7 +36,19 @@ PCFG = PolicyConfig(
     ff=16,
     enc_layers=1,
     dropout=0.0,
+    chunk_frame="absolute",  # world chunks: a constant chunk is one fixed action (open loop)
 )
+
+
+def zero_policy(pcfg, action_mean, state_mean):
+    """A direct policy with all weights zero: every normalised chunk is 0, i.e. the chunk mean."""
+    cfg = tp.PolicyTrainConfig(policy=pcfg, epochs=1)
+    params = jax.tree.map(jnp.zeros_like, tp.init_state(cfg, jax.random.PRNGKey(0)).params)
+    d = pcfg.object_dim
+    norm = tp.Normalizer(jnp.asarray(action_mean, jnp.float32), jnp.ones(25),
+                         jnp.asarray(state_mean, jnp.float32), jnp.ones(25), jnp.zeros(d),
+                         jnp.ones(d))
+    return tp.TrainedPolicy(cfg, params, norm)
 
 
 @pytest.fixture(scope="module")
@@ -44,19 +56,37 @@ def constant_policy():
     """A direct policy with all weights zero: every chunk is the action mean = the start pose."""
     env = CEnv(ENV)
     env.reset(0)
-    start, obj = env.measure()
-    cfg = tp.PolicyTrainConfig(policy=PCFG, epochs=1)
-    params = jax.tree.map(jnp.zeros_like, tp.init_state(cfg, jax.random.PRNGKey(0)).params)
-    norm = tp.Normalizer(
-        jnp.asarray(start, jnp.float32), jnp.ones(25), jnp.asarray(obj, jnp.float32), jnp.ones(7)
-    )
-    return tp.TrainedPolicy(cfg, params, norm), np.asarray(norm.action_mean, float)
+    start, _ = env.measure()
+    policy = zero_policy(PCFG, start, start)
+    return policy, np.asarray(policy.norm.action_mean, float)
 
 
 def test_plan_fn_units(constant_policy):
     policy, mean = constant_policy
     tau = make_plan_fn(policy)(jnp.zeros((3, 25)), jnp.zeros(7), jnp.zeros(3, bool))
     np.testing.assert_allclose(np.asarray(tau), np.tile(mean, (6, 1)), atol=1e-6)
+
+
+def test_plan_fn_turns_an_anchored_chunk_back_to_world():
+    """chunk_frame "anchor": the plan is the chunk (physical units) taken from the frame of the
+    sensed state buffer[anchor_index] = buffer[n - 1] back to world: wrist (p_a + R_a p_rel,
+    R_a R_rel), joints unchanged; against plain numpy (scipy rotations)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    r_rel = Rotation.from_rotvec([0.1, -0.2, 0.3]).as_matrix()
+    rel = np.concatenate([rng.uniform(-1, 1, 16), [0.01, -0.02, 0.03], r_rel[:, 0], r_rel[:, 1]])
+    policy = zero_policy(dataclasses.replace(PCFG, chunk_frame="anchor"), rel, np.zeros(25))
+    r_buf = Rotation.random(3, random_state=1).as_matrix()
+    buffer = np.concatenate([rng.uniform(-1, 1, (3, 16)), rng.uniform(-0.3, 0.3, (3, 3)),
+                             r_buf[:, :, 0], r_buf[:, :, 1]], axis=1)
+    tau = np.asarray(make_plan_fn(policy)(jnp.asarray(buffer, jnp.float32), jnp.zeros(7),
+                                          jnp.zeros(3, bool)))
+    a = buffer[PCFG.shift - 1]  # the anchor: buffer index n - 1
+    r_a = r_buf[PCFG.shift - 1]
+    rot = r_a @ r_rel
+    want = np.concatenate([rel[:16], a[16:19] + r_a @ rel[16:19], rot[:, 0], rot[:, 1]])
+    np.testing.assert_allclose(tau, np.tile(want, (PCFG.chunk_len, 1)), atol=1e-6)
 
 
 def test_c_backend_equals_open_loop_replay(constant_policy):

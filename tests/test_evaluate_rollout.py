@@ -104,7 +104,9 @@ def run_jit(cfg, steps, noise=0.0, real_robot=False, key=0):
     [
         CFG,
         dataclasses.replace(CFG, past_len=6, shift=6, execute=7),
-        dataclasses.replace(CFG, past_len=3, shift=0, execute=1),
+        # n = 0 has no sensed state before the chunk to anchor it on: the world-frame chunks
+        # (the rollout itself executes the plan's chunk as given, in either frame)
+        dataclasses.replace(CFG, past_len=3, shift=0, execute=1, chunk_frame="absolute"),
     ],
 )
 def test_executes_the_indices_of_algorithm_1(cfg):
@@ -189,33 +191,60 @@ def test_bad_num_steps():
         rollout(CFG, marker_plan(CFG), toy_step, toy_observe, toy_reset(jax.random.PRNGKey(0)), 0)
 
 
-def test_oracle_policy_replays_the_demo():
+@pytest.mark.parametrize("chunk_frame", ["absolute", "anchor"])
+def test_oracle_policy_replays_the_demo(chunk_frame):
     """Training and inference agree: a policy that returns, for the buffer it is given, the
-    training target of the window anchored at the buffer's last frame, replays the demo's actions
-    exactly, and at every plan its buffer and pad mask are the training window's. The demo pairs
-    states and actions like dexjax.sim.demos: robot_state[t] is sensed before actions[t] (here
-    robot_state[t] = actions[t - 1], the toy env's state)."""
-    cfg = dataclasses.replace(CFG, past_len=5, shift=3, chunk_len=8, execute=4)
+    training target of the window anchored at the buffer's last frame, turned back into world
+    actions as dexjax.evaluate.make_plan_fn does (physical units; for "anchor" from the frame of
+    the sensed state buffer[anchor_index]), replays the demo's actions, and at every plan its
+    buffer and pad mask are the training window's. The demo pairs states and actions like
+    dexjax.sim.demos: robot_state[t] is sensed before actions[t] (here robot_state[t] =
+    actions[t - 1], the toy env's state). Exactly in the world frame; to float32 rounding of the
+    wrist's rotation to and from the anchor frame otherwise."""
+    from scipy.spatial.transform import Rotation
+
+    from dexjax.spaces import chunk_to_world
+
+    cfg = dataclasses.replace(CFG, past_len=5, shift=3, chunk_len=8, execute=4,
+                              chunk_frame=chunk_frame)
     T = 30
     actions = np.arange(T, dtype=np.float32)[:, None] + 0.01 * np.arange(A, dtype=np.float32)
-    actions[:, 24] = np.arange(T)
+    actions[:, 0] = np.arange(T)  # the frame number (a hand joint: the same in both frames)
+    # a moving, turning wrist (m, proper rot6d): what the anchor frame acts on
+    actions[:, 16:19] = [0.4, -0.1, 0.2] + 0.005 * np.arange(T)[:, None] * [1.0, 2.0, -1.0]
+    rot = Rotation.from_rotvec(np.arange(T)[:, None] * [0.05, -0.03, 0.08]).as_matrix()
+    actions[:, 19:25] = np.concatenate([rot[:, :, 0], rot[:, :, 1]], axis=1)
     start = actions[0].copy()
-    start[24] = -1.0
+    start[0] = -1.0
     states = np.concatenate([start[None], actions[:-1]])
     demo = Demo(actions, states, np.zeros((T, 7)) + [0, 0, 0, 1, 0, 0, 0], 30.0)
-    norm = tp.Normalizer(jnp.zeros(A), jnp.ones(A), jnp.zeros(7), jnp.ones(7))
+    # chunk and state statistics differ: each is undone / applied where it belongs
+    norm = tp.make_normalizer(np.full(A, 0.25), np.full(A, 2.0), np.full(A, -0.5), np.full(A, 4.0),
+                              [demo])
     data = tp.make_policy_data([demo], norm)
     assert data.num_windows == T
 
     def oracle(buffer, obj, pad):
-        t = jnp.round(buffer[-1, 24]).astype(jnp.int32) + 1
+        t = jnp.round(buffer[-1, 0]).astype(jnp.int32) + 1
         b = tp.gather_batch(data, cfg, t[None])  # window t (one demo: window index = frame)
-        mismatch = jnp.any(b.states[0] != buffer) | jnp.any(b.state_pad[0] != pad)
-        return b.target[0] + 1000.0 * mismatch
+        # (the sensed states are the executed actions: exact in the world frame, to float32
+        # rounding after the round trip through the anchor frame)
+        tol = 0.0 if chunk_frame == "absolute" else 1e-5
+        mismatch = (jnp.any(jnp.abs(b.states[0] - norm.states(buffer)) > tol)
+                    | jnp.any(b.state_pad[0] != pad))
+        tau = chunk_to_world(norm.actions_back(b.target[0]), buffer[cfg.anchor_index],
+                             cfg.chunk_frame)
+        return tau + 1000.0 * mismatch
 
     _, trace = jax.jit(
         lambda k: rollout(
             cfg, oracle, toy_step, toy_observe, toy_reset(k, 0.0, start), T, record=True
         )
     )(jax.random.PRNGKey(0))
-    np.testing.assert_array_equal(np.asarray(trace.actions), actions)
+    got = np.asarray(trace.actions)
+    assert np.all(np.abs(got - actions) < 1.0)  # no plan saw a buffer unlike its training window
+    if chunk_frame == "absolute":
+        np.testing.assert_array_equal(got, actions)
+    else:
+        np.testing.assert_array_equal(got[:, :16], actions[:, :16])  # joints are not transformed
+        np.testing.assert_allclose(got, actions, rtol=0, atol=1e-5)

@@ -15,6 +15,9 @@ from dexjax.models.policy import ACTPolicy
 from dexjax.models.vae import VAEConfig, decode_fn, encode_fn, init_params
 from dexjax.train import policy as tp
 
+# chunk stats (in the chunk frame) and state stats differ, so the test tells them apart
+A_MEAN, A_STD, S_MEAN, S_STD = 0.1, 0.7, -0.2, 1.3
+
 VAE = VAEConfig(latent_dim=6, chunk_len=6, hidden=8, mlp=())
 POLICY = dataclasses.replace(TINY, past_len=3, latent_dim=6)  # the model tests' tiny network
 
@@ -34,38 +37,75 @@ def make_demos(lengths=(20, 14), seed=0):
 def setup():
     demos = make_demos()
     vparams = init_params(VAE, jax.random.PRNGKey(1))
-    norm = tp.make_normalizer(np.full(25, 0.1), np.full(25, 0.7), demos)
+    norm = tp.make_normalizer(np.full(25, A_MEAN), np.full(25, A_STD), np.full(25, S_MEAN),
+                              np.full(25, S_STD), demos)
     return demos, vparams, norm, tp.make_policy_data(demos, norm)
 
 
-def test_windows_against_brute_force(setup):
+def _gram_schmidt(r6):
+    """rot6d [.., 6] -> [.., 3, 3] (columns: normalised a1, a2 made orthogonal to it, cross)."""
+    b1 = r6[..., :3] / np.linalg.norm(r6[..., :3], axis=-1, keepdims=True)
+    a2 = r6[..., 3:] - np.sum(b1 * r6[..., 3:], axis=-1, keepdims=True) * b1
+    b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
+    return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
+
+
+def _relative(chunk, anchor):
+    """Plain numpy: the wrist of chunk [N, 25] in the frame of anchor [25] (p_a, R_a):
+    (R_a^T (p - p_a), R_a^T R); the hand joints unchanged."""
+    ra = _gram_schmidt(anchor[19:25])
+    out = np.array(chunk, np.float64)
+    out[:, 16:19] = (chunk[:, 16:19] - anchor[16:19]) @ ra
+    rr = ra.T[None] @ _gram_schmidt(chunk[:, 19:25])
+    out[:, 19:25] = np.concatenate([rr[:, :, 0], rr[:, :, 1]], axis=-1)
+    return out
+
+
+def _object_features(pose, state):
+    """Plain numpy: the policy's object input, the pose [7] and the object's position in the
+    frame of the wrist of the state sensed with it, R_w^T (p_obj - p_wrist) [3]."""
+    return np.concatenate([pose, (pose[:3] - state[16:19]) @ _gram_schmidt(state[19:25])])
+
+
+@pytest.mark.parametrize("chunk_frame", ["anchor", "absolute"])
+def test_windows_against_brute_force(setup, chunk_frame):
     demos, _, norm, data = setup
-    L, n, N = POLICY.past_len, POLICY.shift, POLICY.chunk_len
+    cfg = dataclasses.replace(POLICY, chunk_frame=chunk_frame)
+    L, n, N = cfg.past_len, cfg.shift, cfg.chunk_len
     widx = np.arange(data.num_windows)
-    batch = tp.gather_batch(data, POLICY, jnp.asarray(widx))
+    batch = tp.gather_batch(data, cfg, jnp.asarray(widx))
     w = 0
     for d in demos:
         T = d.num_frames
-        for t in range(T):  # anchors 0 .. T-1
+        for t in range(T):  # windows whose latest state is t = 0 .. T-1
             states = [d.robot_state[max(t - L + 1 + i, 0)] for i in range(L)]
             pad = [t - L + 1 + i < 0 for i in range(L)]
-            target = [d.actions[min(max(t - L + n + j, 0), T - 1)] for j in range(N)]
+            target = np.array([d.actions[min(max(t - L + n + j, 0), T - 1)] for j in range(N)])
+            if chunk_frame == "anchor":
+                # relative to the state sensed just before the chunk's first action: frame
+                # t - L + n, i.e. buffer index n - 1 (clipped into the demo like the states)
+                target = _relative(target, d.robot_state[max(t - L + n, 0)])
             tpad = [not 0 <= t - L + n + j < T for j in range(N)]
-            np.testing.assert_allclose(batch.states[w], (np.array(states) - 0.1) / 0.7, atol=1e-5)
+            np.testing.assert_allclose(
+                batch.states[w], (np.array(states) - S_MEAN) / S_STD, atol=1e-5
+            )
             np.testing.assert_array_equal(batch.state_pad[w], pad)
-            np.testing.assert_allclose(batch.target[w], (np.array(target) - 0.1) / 0.7, atol=1e-5)
+            np.testing.assert_allclose(batch.target[w], (target - A_MEAN) / A_STD, atol=1e-5)
             np.testing.assert_array_equal(batch.target_pad[w], tpad)
-            obj = (d.object_pose[t] - np.asarray(norm.object_mean)) / np.asarray(norm.object_std)
+            feat = _object_features(d.object_pose[t], d.robot_state[t])
+            obj = (feat - np.asarray(norm.object_mean)) / np.asarray(norm.object_std)
             np.testing.assert_allclose(batch.object_pose[w], obj, atol=1e-5)
             w += 1
     assert w == data.num_windows
-    allobj = np.concatenate([d.object_pose for d in demos])
+    allobj = np.concatenate([_object_features(d.object_pose[t], d.robot_state[t])[None]
+                             for d in demos for t in range(d.num_frames)])
+    np.testing.assert_allclose(norm.object_mean, allobj.mean(0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(norm.object_std, np.maximum(allobj.std(0), 1e-2), rtol=1e-5)
 
 
 def test_bad_demos():
     d = make_demos((5,))[0]
-    norm = tp.make_normalizer(np.zeros(25), np.ones(25), [d])
+    norm = tp.make_normalizer(np.zeros(25), np.ones(25), np.zeros(25), np.ones(25), [d])
     bad = Demo(d.actions, d.robot_state * np.nan, d.object_pose, 30.0)
     with pytest.raises(ValueError, match="robot_state has NaN"):
         tp.make_policy_data([bad], norm)
@@ -87,15 +127,33 @@ def test_latent_loss_goes_through_the_frozen_decoder(setup):
     z, _ = ACTPolicy(POLICY).apply(
         {"params": params}, batch.states, batch.object_pose, batch.state_pad
     )
-    ref = np.mean((np.asarray(decode_fn(vparams, VAE)(z)) - np.asarray(batch.target)) ** 2)
+    sq = (np.asarray(decode_fn(vparams, VAE)(z)) - np.asarray(batch.target)) ** 2
+    ref = np.mean(sq)
     assert float(loss) == pytest.approx(ref, rel=1e-5)
-    # the VAE floor is the mean squared reconstruction error of every target chunk
-    floor = tp.vae_floor(data, POLICY, VAE, vparams, batch=7)
-    tau = tp.gather_batch(data, POLICY, jnp.arange(data.num_windows)).target
-    mean, _, _ = jax.jit(encode_fn(vparams, VAE))(tau)
+    # with per-dimension weights c [A]: mean over batch, frames and dims of c_a * err^2
+    c = jnp.asarray(np.random.default_rng(0).uniform(0.1, 3.0, 25), jnp.float32)
+    wloss, _ = jax.jit(
+        lambda p: tp.policy_loss(p, cfg, decode, batch, jax.random.PRNGKey(0), False, c)
+    )(params)
+    assert float(wloss) == pytest.approx(np.mean(np.asarray(c) * sq), rel=1e-5)
+    # the decoder's floor on the demos (dexjax.evaluate.cover, which replaced tp.vae_floor) is
+    # measured on exactly the policy's target chunks (every window whose target lies inside its
+    # demo), and its encoder figure is the reconstruction decode(encode_mean(tau)) of each
+    from dexjax.evaluate import cover
+    from dexjax.train.vae import TrainedVAE
+
+    tb = tp.gather_batch(data, POLICY, jnp.arange(data.num_windows))
+    tau = np.asarray(tb.target)[~np.asarray(tb.target_pad).any(1)]
+    vae = TrainedVAE(VAE, vparams, jnp.full(25, A_MEAN), jnp.full(25, A_STD),
+                     jnp.full(25, S_MEAN), jnp.full(25, S_STD))
+    chunks = cover.demo_chunks(setup[0], VAE.chunk_len, VAE.chunk_frame)  # physical
+    np.testing.assert_allclose((chunks - A_MEAN) / A_STD, tau, atol=1e-5)
+    _, z0 = cover.best_latents(vae, jnp.asarray(chunks), steps=1)
+    rec_cover = (np.asarray(cover.decode_chunks(vae, z0)) - A_MEAN) / A_STD
+    mean, _, _ = jax.jit(encode_fn(vparams, VAE))(jnp.asarray(tau))
     rec = jax.jit(decode_fn(vparams, VAE))(mean)
-    assert floor == pytest.approx(
-        float(np.mean((np.asarray(rec) - np.asarray(tau)) ** 2)), rel=1e-5
+    assert float(np.mean((rec_cover - tau) ** 2)) == pytest.approx(
+        float(np.mean((np.asarray(rec) - tau) ** 2)), rel=1e-5
     )
     # the decoder is frozen: no gradient reaches its params even when asked for
     g = jax.jit(
@@ -201,7 +259,8 @@ def test_latent_checkpoint_round_trip(setup, tmp_path):
 
 
 def test_vae_mismatch():
-    data_norm = tp.make_normalizer(np.zeros(25), np.ones(25), make_demos((5,)))
+    data_norm = tp.make_normalizer(np.zeros(25), np.ones(25), np.zeros(25), np.ones(25),
+                                   make_demos((5,)))
     data = tp.make_policy_data(make_demos((5,)), data_norm)
     cfg = tp.PolicyTrainConfig(policy=dataclasses.replace(POLICY, latent_dim=4))
     with pytest.raises(ValueError, match="does not match"):

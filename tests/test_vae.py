@@ -168,20 +168,23 @@ def test_shape_check(bad):
 
 
 def test_trained_tiny_model_reconstructs(tmp_path):
-    """make_train on smooth chunks: the loss falls and decode(encode mean) is close to the input."""
-    from dexjax.train.vae import TrainConfig, make_data, make_train
+    """make_train on smooth chunks: the loss falls and decode(encode mean) is close to the input.
 
+    In the "absolute" chunk frame (the paper's), where the chunks of the smooth prior have the
+    low-dimensional synergy structure a 4-D latent can hold; the threshold was set for it."""
+    from dexjax.train.vae import TrainConfig, chunks_at, make_data, make_train
+
+    cfg = dataclasses.replace(TINY, chunk_frame="absolute")
     write_smooth_prior(tmp_path / "prior")
-    data = make_data(tmp_path / "prior", TINY.chunk_len)
+    data = make_data(tmp_path / "prior", cfg.chunk_len, chunk_frame=cfg.chunk_frame)
     tcfg = TrainConfig(
         steps=300, batch_size=64, lr=5e-3, warmup_steps=20, log_every=100, eval_every=100
     )
-    params, metrics = jax.jit(make_train(TINY, tcfg))(jax.random.PRNGKey(0), data)
+    params, metrics = jax.jit(make_train(cfg, tcfg))(jax.random.PRNGKey(0), data)
     loss = np.asarray(metrics["train"]["loss"])
     assert loss[-20:].mean() < 0.3 * loss[:5].mean()
-    from dexjax.data.windows import gather_windows
-
-    tau = gather_windows(data.frames, data.val_starts[:64], TINY.chunk_len)
-    err = float(jnp.mean((reconstruct(params, TINY, tau) - tau) ** 2))
+    # the normalised chunks the VAE is trained and validated on (data.frames are physical)
+    tau = chunks_at(data, data.val_starts[:64], cfg)
+    err = float(jnp.mean((reconstruct(params, cfg, tau) - tau) ** 2))
     assert err < 0.25 * float(jnp.mean((tau - tau.mean((0, 1))) ** 2))
     assert float(metrics["val"]["val_recon"]) < 0.25

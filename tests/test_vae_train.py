@@ -57,13 +57,46 @@ def test_results_folder_and_load(prior, full_run):
     assert {"val_joint_rad", "val_wrist_mm", "val_rot_deg", "val_kl"} <= set(metrics)
     assert (out / "config.json").exists() and (out / "tables" / "metrics.csv").exists()
     assert json.loads((out / "summary.json").read_text())["step"] == 40
-    cfg, loaded, _mean, std = load_vae(out)
+    cfg, loaded, mean, std, state_mean, state_std = load_vae(out)
     assert cfg == TINY
     for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     from dexjax.data.windows import load_prior
 
-    np.testing.assert_array_equal(np.asarray(std), load_prior(prior).std)
+    p = load_prior(prior)
+    # the state statistics are the prior's own (they normalise a policy's state inputs)
+    np.testing.assert_array_equal(np.asarray(state_mean), p.mean)
+    np.testing.assert_array_equal(np.asarray(state_std), p.std)
+    # the chunk statistics: every training window of N + 1 frames (stride 1), its chunk in
+    # TINY's chunk frame, against a plain numpy reference
+    ref_mean, ref_std = _anchored_chunk_stats(p, TINY.chunk_len, TINY.chunk_frame)
+    np.testing.assert_allclose(np.asarray(mean), ref_mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(std), ref_std, rtol=1e-5, atol=1e-6)
+
+
+def _anchored_chunk_stats(p, n: int, chunk_frame: str):
+    """Mean and std (floored at 1e-2) over all chunks of the prior's TRAIN sequences: frames
+    s+1 .. s+n of each window of n + 1 frames, the wrist relative to frame s (p_a, R_a) as
+    (R_a^T (p - p_a), R_a^T R) for "anchor"; plain numpy, float64, orthonormal rot6d."""
+
+    def rot(r6):  # [.., 6] orthonormal columns -> [.., 3, 3]
+        c0, c1 = r6[..., :3], r6[..., 3:]
+        return np.stack([c0, c1, np.cross(c0, c1)], axis=-1)
+
+    frames = np.asarray(p.frames, np.float64)
+    chunks = []
+    for s_id in np.flatnonzero(np.asarray(p.split) == 0):
+        a, b = int(p.seq_offsets[s_id]), int(p.seq_offsets[s_id + 1])
+        for s in range(a, b - n):
+            anchor, c = frames[s], frames[s + 1:s + n + 1].copy()
+            if chunk_frame == "anchor":
+                ra = rot(anchor[19:25])
+                c[:, 16:19] = (c[:, 16:19] - anchor[16:19]) @ ra
+                rr = ra.T[None] @ rot(c[:, 19:25])
+                c[:, 19:25] = np.concatenate([rr[:, :, 0], rr[:, :, 1]], axis=-1)
+            chunks.append(c)
+    x = np.concatenate(chunks)
+    return x.mean(0), np.maximum(x.std(0), 1e-2)
 
 
 def test_mismatched_config_is_refused(prior, full_run):

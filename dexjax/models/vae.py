@@ -40,7 +40,8 @@ class VAEConfig:
         hidden: H, LSTM hidden size of the encoder and the decoder (64 trains 2000 steps of
             batch 256 in ~1-2 min on a 2-core CPU; 256 is a larger GPU-sized model).
         mlp: hidden layer sizes of the two MLPs (h -> mean/logvar and z -> h_hat); () = linear.
-        gamma: KL weight.
+        gamma: KL weight (1e-4: with 1e-3 the decoded replay of the demos, dexjax.evaluate.cover,
+            lifted 75% and ended within 3 cm 45%; with 1e-4 100% and 75%, same size and steps).
         kl_warmup: steps over which the KL weight ramps linearly from 0 to gamma (0 = none).
         action_dim: A, size of one frame (25 for the Faive-like hand).
         chunk_frame: how chunks hold the wrist (dexjax.spaces.CHUNK_FRAMES): "anchor" (relative
@@ -51,7 +52,7 @@ class VAEConfig:
     chunk_len: int = 15
     hidden: int = 64
     mlp: tuple[int, ...] = (64,)
-    gamma: float = 1e-3
+    gamma: float = 1e-4
     kl_warmup: int = 0
     action_dim: int = ACTION_DIM
     chunk_frame: str = "anchor"
