@@ -24,11 +24,8 @@ from dexjax.analysis.stats import aggregate
 
 
 def _plt():
-    """matplotlib.pyplot on the Agg backend (matplotlib is a dependency of dexjax)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """matplotlib.pyplot (a dependency of dexjax), on whatever backend the caller has."""
+    import matplotlib.pyplot as plt  # headless machines fall back to Agg; notebooks keep theirs
 
     return plt
 
