@@ -40,9 +40,11 @@ class VAEConfig:
         hidden: H, LSTM hidden size of the encoder and the decoder (64 trains 2000 steps of
             batch 256 in ~1-2 min on a 2-core CPU; 256 is a larger GPU-sized model).
         mlp: hidden layer sizes of the two MLPs (h -> mean/logvar and z -> h_hat); () = linear.
-        gamma: KL weight (1e-4: with 1e-3 the decoded replay of the demos, dexjax.evaluate.cover,
-            lifted 75% and ended within 3 cm 45%; with 1e-4 100% and 75%, same size and steps).
-        kl_warmup: steps over which the KL weight ramps linearly from 0 to gamma (0 = none).
+        gamma: KL weight. A trade-off measured on the default quickstart (same size, steps,
+            seed): 1e-4 lets the decoder express the demos better (decoded replay, dexjax.
+            evaluate.cover: lifted 100%, within 3 cm 90%, against 75% and 45% at 1e-3) but its
+            latent space is too irregular for the policy to regress (latent policy loss 0.145 vs
+            0.020; the cube lifted in 6% of clean episodes against 78%). 1e-3 is kept.
         action_dim: A, size of one frame (25 for the Faive-like hand).
         chunk_frame: how chunks hold the wrist (dexjax.spaces.CHUNK_FRAMES): "anchor" (relative
             to the pose before the chunk's first frame) or "absolute" (world; the paper).
@@ -52,7 +54,7 @@ class VAEConfig:
     chunk_len: int = 15
     hidden: int = 64
     mlp: tuple[int, ...] = (64,)
-    gamma: float = 1e-4
+    gamma: float = 1e-3
     kl_warmup: int = 0
     action_dim: int = ACTION_DIM
     chunk_frame: str = "anchor"
