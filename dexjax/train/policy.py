@@ -51,6 +51,7 @@ import optax
 from flax import struct
 
 from dexjax.configs import from_dict, to_dict
+from dexjax.sim import noise
 from dexjax.models.policy import ACTPolicy, PolicyConfig, chunk_from_prediction, init_policy
 from dexjax.spaces import ACTION_DIM, Tolerances, chunk_in_frame, loss_weights, object_features
 
@@ -76,6 +77,8 @@ class PolicyTrainConfig:
         seed: the run's seed (``fit`` / ``train_policy``; ``make_train`` takes a key).
         tolerances: the task's tolerances weighing the loss per group of dimensions
             (dexjax.spaces.Tolerances, as the VAE's; None = plain normalised MSE).
+        obs_noise: factor on the paper's observation noise applied to the training windows'
+            states, object pose and anchor (``gather_batch``; 0 = the clean demos).
     """
 
     policy: PolicyConfig = PolicyConfig()
@@ -89,6 +92,7 @@ class PolicyTrainConfig:
     checkpoint_every: int = 0
     seed: int = 0
     tolerances: Tolerances | None = Tolerances()
+    obs_noise: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.policy, PolicyConfig):
@@ -103,6 +107,9 @@ class PolicyTrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"PolicyTrainConfig.{name} must be an int >= 0, got {v!r}")
+        if not (np.isfinite(self.obs_noise) and self.obs_noise >= 0):
+            raise ValueError(f"PolicyTrainConfig.obs_noise must be finite and >= 0, got "
+                             f"{self.obs_noise!r}")
         for name in ("lr", "weight_decay", "grad_clip"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0) or (name == "lr" and v == 0):
@@ -141,9 +148,9 @@ class Normalizer:
 class PolicyData:
     """All demo frames on the device plus the window positions (no materialised windows).
 
-    states, actions: [F, A] physical units (world); object_pose: [F, 10] normalised object features (with the state of their frame); frame: [W]
-    int32 global index of each window's latest state t; first, last: [W] int32 global index of
-    the first and last frame of that demo; norm: the Normalizer applied per batch."""
+    states, actions: [F, A] physical units (world); object_pose: [F, 7] physical (world);
+    frame: [W] int32 global index of each window's latest state t; first, last: [W] int32 global
+    index of the first and last frame of that demo; norm: the Normalizer applied per batch."""
 
     norm: Normalizer
     states: jax.Array
@@ -160,8 +167,8 @@ class PolicyData:
 
 @struct.dataclass
 class Batch:
-    """states [B, L, A], state_pad [B, L] bool, object_pose [B, 10] (object features), target [B, N, A],
-    target_pad [B, N] bool; all normalised."""
+    """states [B, L, A], state_pad [B, L] bool, object_pose [B, 10] (object features), target
+    [B, N, A], target_pad [B, N] bool; all normalised."""
 
     states: jax.Array
     state_pad: jax.Array
@@ -220,7 +227,7 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
                 raise ValueError(f"demo {i} ({d.meta.get('name', '?')}): {name} has NaN values")
         states.append(np.asarray(d.robot_state, np.float32))
         actions.append(np.asarray(d.actions, np.float32))
-        obj.append(demo_object_features(d))
+        obj.append(np.asarray(d.object_pose, np.float32))
         frame.append(offset + np.arange(t))
         first.append(np.full(t, offset))
         last.append(np.full(t, offset + t - 1))
@@ -230,7 +237,7 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
         norm=norm,
         states=cat(states),
         actions=cat(actions),
-        object_pose=norm.object_pose(cat(obj)),
+        object_pose=cat(obj),
         frame=cat(frame, jnp.int32),
         first=cat(first, jnp.int32),
         last=cat(last, jnp.int32),
@@ -255,16 +262,28 @@ def window_indices(cfg: PolicyConfig, t, first, last):
     )
 
 
-def gather_batch(data: PolicyData, cfg: PolicyConfig, widx: jax.Array) -> Batch:
-    """The windows ``widx`` [B] (indices into data.frame) as a Batch; jit-able."""
+def gather_batch(data: PolicyData, cfg: PolicyConfig, widx: jax.Array,
+                 key: jax.Array | None = None, obs_noise: float = 0.0) -> Batch:
+    """The windows ``widx`` [B] (indices into data.frame) as a Batch; jit-able.
+
+    With ``key`` and ``obs_noise`` > 0 the window is seen as the closed loop would see it under
+    the evaluation's observation noise (dexjax.sim.noise, ``obs_noise`` x the paper's sigmas,
+    one draw per state frame and its object pose): the input states, the object input and the
+    anchor are noisy, and the target chunk is expressed relative to that noisy anchor, so that
+    anchor (+) target is still the demo's world chunk."""
     t = data.frame[widx]
     si, spad, ti, tpad = window_indices(cfg, t, data.first[widx], data.last[widx])
-    anchor = data.states[si[:, cfg.anchor_index]]
+    states, obj = data.states[si], data.object_pose[si]  # [B, L, A], [B, L, 7]
+    if key is not None and obs_noise > 0:
+        eps = jax.random.normal(key, si.shape + (noise.NUM_NOISE,))
+        noisy = lambda s, o, e: noise.apply_noise(jnp, s, o, e, obs_noise)
+        states, obj = jax.vmap(jax.vmap(noisy))(states, obj, eps)
     return Batch(
-        states=data.norm.states(data.states[si]),
+        states=data.norm.states(states),
         state_pad=spad,
-        object_pose=data.object_pose[t],
-        target=data.norm.chunks(chunk_in_frame(data.actions[ti], anchor, cfg.chunk_frame)),
+        object_pose=data.norm.object_pose(object_features(obj[:, -1], states[:, -1])),
+        target=data.norm.chunks(chunk_in_frame(data.actions[ti], states[:, cfg.anchor_index],
+                                               cfg.chunk_frame)),
         target_pad=tpad,
     )
 
@@ -335,7 +354,7 @@ def make_epoch(
 
         def one_step(st, xs):
             widx, k = xs
-            batch = gather_batch(data, cfg.policy, widx)
+            batch = gather_batch(data, cfg.policy, widx, jax.random.fold_in(k, 1), cfg.obs_noise)
             (_, metrics), grads = grad_fn(st.params, cfg, decode, batch, k, True, weights)
             updates, opt_state = opt.update(grads, st.opt_state, st.params)
             st = st.replace(
