@@ -24,7 +24,7 @@ from dexjax.data.generator import GeneratorConfig
 from dexjax.data.prior import PriorBuildConfig, build_prior
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import EpochEvaluator, EvalConfig, run_evaluation
-from dexjax.evaluate.cover import CoverConfig, format_cover, vae_cover
+from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
@@ -191,16 +191,12 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
 
 def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: QuickstartConfig,
               path: Path) -> dict:
-    """``dexjax vae cover`` for the quickstart: the prior's coverage of the demos' hand poses and
-    the VAE's floor and decoded replay (dexjax.evaluate.cover), written to ``path`` (JSON)."""
-    from dexjax.data.coverage import coverage_report
-    from dexjax.data.windows import load_prior
+    """``dexjax vae cover`` for the quickstart (dexjax.evaluate.cover.cover_report), with the
+    policy's chunking and tolerances, written to ``path`` (JSON)."""
     from dexjax.train.vae import load_vae
 
-    joints = np.concatenate([np.asarray(d.actions)[:, :16] for d in demos])
-    coverage = coverage_report(load_prior(prior_dir), joints)
     cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances)
-    report = vae_cover(load_vae(vae_dir), demos, env_cfg, cover_cfg, coverage=coverage)
+    report = cover_report(prior_dir, load_vae(vae_dir), demos, env_cfg, cover_cfg)
     path.write_text(json.dumps(report, indent=2) + "\n")
     return report
 

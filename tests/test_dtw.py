@@ -7,8 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from dexjax.data.dtw import (align_to_reference, band_mask, dtw, resample_at, time_map,
-                             warp_to_reference)
+from dexjax.data.dtw import align_to_reference, band_mask, dtw, resample_at, time_map
 
 
 def _all_paths(ta, tb):
@@ -169,6 +168,23 @@ def test_time_map_is_strictly_increasing_with_fixed_endpoints(seed):
     for i, tau in enumerate(al.time_maps):
         assert tau[0] == 0 and tau[-1] == len(demos[i]) - 1 and np.all(np.diff(tau) > 0)
         np.testing.assert_allclose(al.aligned[i], resample_at(demos[i], tau), atol=1e-12)
+
+
+def warp_to_reference(x: np.ndarray, path: np.ndarray, ref_len: int) -> np.ndarray:
+    """Put series x on the reference time base along a DTW path (x is the path's first index,
+    the reference its second): frame j = mean of the x frames matched to j. x: [T, ...] ->
+    [ref_len, ...].
+
+    The old method, kept here as the comparison: ``align_to_reference`` uses ``time_map`` +
+    ``resample_at``, because a path's horizontal and vertical runs make this mean hold still and
+    then jump.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    flat = x.reshape(x.shape[0], -1)
+    sums = np.zeros((ref_len, flat.shape[1]))
+    np.add.at(sums, path[:, 1], flat[path[:, 0]])
+    counts = np.bincount(path[:, 1], minlength=ref_len)
+    return (sums / counts[:, None]).reshape((ref_len,) + x.shape[1:])
 
 
 def _check_jumps(demos, reference):

@@ -8,8 +8,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 from dexjax.configs import add_dataclass_args, dataclass_from_args, from_dict
 
 
@@ -78,9 +76,7 @@ def _analyze(args: argparse.Namespace) -> int:
 def _cover(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from dexjax.data.coverage import coverage_report
-    from dexjax.data.windows import load_prior
-    from dexjax.evaluate.cover import CoverConfig, format_cover, vae_cover
+    from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
     from dexjax.sim.demos import load_demos, task_config
     from dexjax.train.vae import load_vae
 
@@ -95,10 +91,8 @@ def _cover(args: argparse.Namespace) -> int:
     cfg = dataclass_from_args(CoverConfig(), args)
     policy = dataclasses.replace(cfg.policy, chunk_len=vae.cfg.chunk_len,
                                  chunk_frame=vae.cfg.chunk_frame, latent_dim=vae.cfg.latent_dim)
-    cfg = dataclasses.replace(cfg, policy=policy)
-    joints = np.concatenate([np.asarray(d.actions)[:, :16] for d in demos])
-    coverage = coverage_report(load_prior(prior), joints)
-    report = vae_cover(vae, demos, task_config(index), cfg, coverage=coverage)
+    report = cover_report(prior, vae, demos, task_config(index),
+                          dataclasses.replace(cfg, policy=policy))
     out.write_text(json.dumps(report, indent=2) + "\n")
     print(format_cover(report))
     return 0

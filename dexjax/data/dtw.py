@@ -124,22 +124,6 @@ def dtw(a: np.ndarray, b: np.ndarray, band: int | None = None) -> tuple[float, n
     return float(acc[-1, -1]), backtrack(acc)
 
 
-def warp_to_reference(x: np.ndarray, path: np.ndarray, ref_len: int) -> np.ndarray:
-    """Put series x on the reference time base along a DTW path (x is the path's first index,
-    the reference its second): frame j = mean of the x frames matched to j. x: [T, ...] ->
-    [ref_len, ...].
-
-    Kept for comparison only: ``align_to_reference`` uses ``time_map`` + ``resample_at``, because
-    a path's horizontal and vertical runs make this mean hold still and then jump.
-    """
-    x = np.asarray(x, dtype=np.float64)
-    flat = x.reshape(x.shape[0], -1)
-    sums = np.zeros((ref_len, flat.shape[1]))
-    np.add.at(sums, path[:, 1], flat[path[:, 0]])
-    counts = np.bincount(path[:, 1], minlength=ref_len)
-    return (sums / counts[:, None]).reshape((ref_len,) + x.shape[1:])
-
-
 def _smooth_shrink(r: np.ndarray, half: int) -> np.ndarray:
     """Centred moving average of half-width ``half``; near the ends the window shrinks
     symmetrically (so the end values stay and a straight line is left unchanged)."""

@@ -241,20 +241,33 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
     }
 
 
+def cover_report(prior, vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig()) -> dict:
+    """``vae_cover`` with the prior's coverage of the demos' hand poses: what ``dexjax vae cover``
+    and the quickstart write. prior: the PriorDataset the VAE was trained on (or its folder)."""
+    from dexjax.data.coverage import coverage_report
+    from dexjax.data.windows import load_prior
+
+    prior = load_prior(prior) if not hasattr(prior, "frames") else prior
+    joints = np.concatenate([np.asarray(d.actions)[:, :16] for d in demos])
+    return vae_cover(vae, demos, env_cfg, cfg, coverage=coverage_report(prior, joints))
+
+
 def format_cover(report: dict) -> str:
     """A short table of a ``vae_cover`` report."""
-    f, e, r, c = report["floor"], report["encoder"], report["replay"], report["coverage"]
+    def errors(e: dict) -> str:
+        return "   ".join(f"{name} {e[k]['median']:.{p}f} / {e[k]['p95']:.{p}f} {unit}"
+                           for name, k, unit, p in (("joints", "joint_rad", "rad", 3),
+                                                    ("wrist", "wrist_mm", "mm", 1),
+                                                    ("rotation", "rot_deg", "deg", 2)))
+
+    r, c = report["replay"], report["coverage"]
     lines = ["decoder floor on the demos (median / p95 over chunks):",
-             f"  best z      joints {f['joint_rad']['median']:.3f} / {f['joint_rad']['p95']:.3f} rad"
-             f"   wrist {f['wrist_mm']['median']:.1f} / {f['wrist_mm']['p95']:.1f} mm"
-             f"   rotation {f['rot_deg']['median']:.2f} / {f['rot_deg']['p95']:.2f} deg",
-             f"  encoder z   joints {e['joint_rad']['median']:.3f} / {e['joint_rad']['p95']:.3f} rad"
-             f"   wrist {e['wrist_mm']['median']:.1f} / {e['wrist_mm']['p95']:.1f} mm"
-             f"   rotation {e['rot_deg']['median']:.2f} / {e['rot_deg']['p95']:.2f} deg",
+             f"  best z      {errors(report['floor'])}",
+             f"  encoder z   {errors(report['encoder'])}",
              f"decoded replay of {r['demos']} demos: lifted {r['lifted_rate']:.0%}, within 3 cm "
              f"of the recorded end {r['within_3cm_rate']:.0%}"]
     if c.get("demo_nn_rad_median") is not None:
-        lines.append(f"coverage: nearest prior frame (16 joints) median {c['demo_nn_rad_median']:.3f}"
-                     f" rad for demo frames vs {c['prior_nn_rad_median']:.3f} rad for held-out "
-                     f"prior frames ({c['demo_nn_rad_median'] / c['prior_nn_rad_median']:.2f}x)")
+        demo, prior = c["demo_nn_rad_median"], c["prior_nn_rad_median"]
+        lines.append(f"coverage: nearest prior frame (16 joints) median {demo:.3f} rad for demo "
+                     f"frames vs {prior:.3f} rad for held-out prior frames ({demo / prior:.2f}x)")
     return "\n".join(lines)

@@ -145,8 +145,8 @@ class DemonstratorConfig:
         check("pause_prob", 0 <= self.pause_prob <= 1, "a probability")
         check("pause_range", 0 <= self.pause_range[0] <= self.pause_range[1], "(min, max) >= 0")
         check("hand_scale", 0 < self.hand_scale[0] <= self.hand_scale[1], "0 < min <= max")
-        check("tremor_hz", 0 < self.tremor_hz[0] <= self.tremor_hz[1] < self.fps * 10,
-              "(min, max) Hz > 0")
+        check("tremor_hz", 0 < self.tremor_hz[0] <= self.tremor_hz[1] < self.fps / 2,
+              f"(min, max) Hz > 0 and below the Nyquist rate {self.fps / 2:g} Hz of the output")
         for name in ("insert_jitter", "start_jitter", "start_offset", "insert_offset"):
             check(name, len(getattr(self, name)) == 3, "3 entries (x, y, z; m)")
         for name in ("tremor_pos", "tremor_rot", "tremor_joint", "keypoint_sigma",

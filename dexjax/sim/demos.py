@@ -9,8 +9,9 @@ Path of every demo (simulated or recorded alike, from a HandMotion with an objec
    "shrink" (dexjax.data.filters: the first and last frames are kept, so start and end poses do
    not move); object positions likewise, object quaternions averaged then normalised;
 4. DTW (dexjax.data.dtw.align_to_reference) onto the medoid demo (the one with the smallest
-   summed DTW cost to the others), on z-scored hand joints and wrist positions; the object track
-   is warped along the same path;
+   summed length-normalised DTW cost to the others), on z-scored hand joints and wrist
+   positions; every channel, the object track too, is resampled along one smooth, strictly
+   monotone time map that never jumps more than the raw demos do;
 5. validation: each processed demo is replayed open loop on C MuJoCo from its own first action
    with the cube at its recorded start. It passes when the physics stays finite, the cube is
    lifted and its final replayed position is within ``validate_tol`` of the recorded final
@@ -194,7 +195,7 @@ def preprocess(trajectories: list[Trajectory], object_poses: list[np.ndarray],
     out_a = [orthonormalize_actions(s[:, :25]) for s in al.aligned]
     out_o = []
     for s in al.aligned:
-        q = s[:, 28:32]  # signs aligned in _filter_pose7, so the DTW mean is meaningful
+        q = s[:, 28:32]  # signs aligned in _filter_pose7, so interpolating them is meaningful
         out_o.append(np.concatenate([s[:, 25:28], q / np.linalg.norm(q, axis=1, keepdims=True)], 1))
     return out_a, out_o, acts, al
 

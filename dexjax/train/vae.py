@@ -169,8 +169,8 @@ def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int 
     for name, starts, ids in (("training", train, train_ids), ("validation", val, val_ids)):
         if len(starts) == 0:
             raise ValueError(
-                f"the prior has no {name} window of N + 1 = {chunk_len + 1} frames ({len(ids)} {name} "
-                "sequences); use a shorter chunk_len or a prior with more/longer sequences"
+                f"the prior has no {name} window of N + 1 = {chunk_len + 1} frames ({len(ids)} "
+                f"{name} sequences); use a shorter chunk_len or a prior with more/longer sequences"
             )
     if len(val) > max_val_windows:
         val = val[np.linspace(0, len(val) - 1, max_val_windows).round().astype(np.int64)]
