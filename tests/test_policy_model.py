@@ -29,7 +29,7 @@ TINY = PolicyConfig(
 def inputs(b=3, seed=0, cfg=TINY):
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
     states = jax.random.normal(k1, (b, cfg.past_len, 25))
-    obj = jax.random.normal(k2, (b, 7))
+    obj = jax.random.normal(k2, (b, cfg.object_dim))
     return states, obj, jnp.zeros((b, cfg.past_len), bool)
 
 
