@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from dexjax.configs import to_dict
 from dexjax.data.generator import GeneratorConfig
 from dexjax.data.prior import PriorBuildConfig, build_prior
 from dexjax.data.workspace import WorkspaceConfig
@@ -31,7 +32,7 @@ from dexjax.models.vae import VAEConfig
 from dexjax.results import ResultsDir
 from dexjax.sim.demos import DemosConfig, load_demos, make_demos, plot_demos, task_config
 from dexjax.train.policy import PolicyTrainConfig, train_policy
-from dexjax.train.vae import TrainConfig, train_vae
+from dexjax.train.vae import TrainConfig, train_vae, vae_finished
 
 SCALES = ("tiny", "default", "paper")
 HEADS = ("latent", "direct")
@@ -160,7 +161,10 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
         timings["retarget_s"] = time.perf_counter() - t0
 
     t0 = _stage(log, "prior: generator -> retarget -> 25-D trajectories")
-    if not (out / "prior" / "prior.npz").exists():
+    vae_done = vae_finished(out / "vae", cfg.vae, cfg.vae_train) and (out / "vae_cover.json").exists()
+    if vae_done:
+        log("the VAE finished and its cover report exists: the prior is not needed again")
+    elif not (out / "prior" / "prior.npz").exists():
         prior_cfg = dataclasses.replace(cfg.prior, chunk_len=cfg.vae.chunk_len)
         if cfg.workspace_from_scene:
             prior_cfg = dataclasses.replace(prior_cfg, workspace=scene_workspace(prior_cfg.workspace))
@@ -169,8 +173,9 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
     timings["prior_s"] = time.perf_counter() - t0
 
     t0 = _stage(log, "LSTM VAE")
-    _, vae_summary = train_vae(cfg.vae, cfg.vae_train, out / "prior", out / "vae")
-    log(f"vae: {vae_summary}")
+    if not vae_done:
+        _, vae_summary = train_vae(cfg.vae, cfg.vae_train, out / "prior", out / "vae")
+        log(f"vae: {vae_summary}")
     timings["vae_s"] = time.perf_counter() - t0
 
     t0 = _stage(log, "demos: simulated demonstrator -> retarget -> filter -> DTW -> validate")
@@ -183,7 +188,10 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
 
     t0 = _stage(log, "VAE cover: prior coverage, decoder floor and decoded replay on the demos")
     env_cfg = task_config(index)
-    report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
+    if vae_done:
+        report = json.loads((out / "vae_cover.json").read_text())
+    else:
+        report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
     log(format_cover(report))
     timings["cover_s"] = time.perf_counter() - t0
     return Prepared(vae_dir=out / "vae", demos=demos, env_cfg=env_cfg)
@@ -304,14 +312,45 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seed: i
                        **columns) -> list[dict]:
     """One behaviour-cloning run with closed-loop evaluations every ``eval_every`` epochs (and
     at the end), at each noise level; returns every episode row with ``epoch``, ``head``,
-    ``train_seed`` and ``columns`` added. The policy checkpoints into ``out`` (resumes)."""
+    ``train_seed`` and ``columns`` added. The policy checkpoints into ``out`` and its rows go to
+    ``out/episodes.jsonl`` after every evaluation, so an interrupted run resumes with both."""
     conditions = {f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=seed)
                   for n in noise_levels}
-    evaluator = EpochEvaluator(prep.env_cfg, conditions, head=head, train_seed=seed, **columns)
+    evaluator = EpochEvaluator(prep.env_cfg, conditions, rows_path=out / "episodes.jsonl",
+                               head=head, train_seed=seed, **columns)
     tcfg = policy_train_config(cfg, head, seed, epochs=epochs, eval_every=eval_every,
                                checkpoint_every=eval_every)
+    if epochs in evaluator.evaluated_epochs() and _recorded_config(out) == _as_json(tcfg):
+        log(f"{out}: trained and evaluated to epoch {epochs} already (its episodes.jsonl)")
+        return evaluator.rows
     fit = train_policy(tcfg, prep.demos if demos is None else demos, prep.vae_dir, out_dir=out,
                        eval_fn=evaluator, log=log)
-    if epochs % eval_every:  # the final epoch is always evaluated
+    if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated
         evaluator(fit.policy, epochs)
     return evaluator.rows
+
+
+def _as_json(cfg) -> dict:
+    return json.loads(json.dumps(to_dict(cfg), default=str))
+
+
+def _recorded_config(out: Path) -> dict | None:
+    """A results folder's config.json without its ``study`` and ``created`` fields."""
+    path = out / "config.json"
+    if not path.exists():
+        return None
+    return {k: v for k, v in json.loads(path.read_text()).items() if k not in ("study", "created")}
+
+
+def shard_jobs(jobs: Sequence, shard: str) -> list:
+    """The jobs of worker ``shard`` = "I/N" (every N-th job from the I-th; "" = all of them), so
+    N processes can share one GPU or host without training any job twice."""
+    if not shard:
+        return list(jobs)
+    try:
+        i, n = (int(v) for v in shard.split("/"))
+    except ValueError:
+        raise ValueError(f"shard is {shard!r}; expected 'I/N' with integers 0 <= I < N") from None
+    if not 0 <= i < n:
+        raise ValueError(f"shard is {shard!r}; expected 'I/N' with 0 <= I < N")
+    return list(jobs)[i::n]

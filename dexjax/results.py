@@ -30,9 +30,11 @@ class ResultsDir:
         self.path = Path(path)
         self.path.mkdir(parents=True, exist_ok=True)
 
-    def write_config(self, cfg: Any, study: str) -> Path:
+    def write_config(self, cfg: Any, study: str, **extra: Any) -> Path:
+        """config.json: ``study``, the time, ``cfg`` (a dataclass or mapping) and ``extra``."""
         data = to_dict(cfg) if not isinstance(cfg, Mapping) else dict(cfg)
-        data = {"study": study, "created": _dt.datetime.now(_dt.timezone.utc).isoformat(), **data}
+        data = {"study": study, "created": _dt.datetime.now(_dt.timezone.utc).isoformat(), **data,
+                **extra}
         out = self.path / "config.json"
         out.write_text(json.dumps(data, indent=2, default=str) + "\n")
         return out

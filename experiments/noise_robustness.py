@@ -19,7 +19,8 @@ from pathlib import Path
 
 from dexjax.configs import add_dataclass_args, dataclass_from_args
 from dexjax.evaluate.metrics import aggregate, format_table, reduction_ci
-from dexjax.pipeline import HEADS, QuickstartConfig, prepare, quickstart_config, train_and_evaluate
+from dexjax.pipeline import (HEADS, QuickstartConfig, prepare, quickstart_config, shard_jobs,
+                             train_and_evaluate)
 from dexjax.results import ResultsDir
 
 
@@ -52,20 +53,25 @@ def paper_config() -> NoiseRobustnessConfig:
                                  seeds=(0, 1, 2))
 
 
-def run(cfg: NoiseRobustnessConfig, out: Path) -> dict:
-    rd = ResultsDir(out)
-    rd.write_config(cfg, study="noise_robustness")
-    prep = prepare(cfg.base, out / "pipeline")
+def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
+        shard: str = "") -> dict | None:
+    """The study into ``out``; ``pipeline``: the prepared folder (default ``out/pipeline``).
+    With ``shard`` ("I/N") only that worker's policies are trained and nothing is aggregated;
+    a later run without it trains whatever is missing (resuming) and writes the tables."""
+    prep = prepare(cfg.base, pipeline or out / "pipeline")
     if len(prep.demos) < cfg.num_demos:
         raise ValueError(f"{len(prep.demos)} validated demos; the study needs num_demos = "
                          f"{cfg.num_demos}")
     demos = prep.demos[: cfg.num_demos]
     rows = []
-    for seed in cfg.seeds:
-        for head in HEADS:
-            rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.eval_every,
-                                       cfg.noise_levels, out / f"policy_{head}_seed{seed}",
-                                       demos=demos, num_demos=cfg.num_demos)
+    for seed, head in shard_jobs([(s, h) for s in cfg.seeds for h in HEADS], shard):
+        rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.eval_every,
+                                   cfg.noise_levels, out / f"policy_{head}_seed{seed}",
+                                   demos=demos, num_demos=cfg.num_demos)
+    if shard:
+        return None
+    rd = ResultsDir(out)
+    rd.write_config(cfg, study="noise_robustness", pipeline=str(pipeline or out / "pipeline"))
     agg = aggregate(rows, by=("head", "epoch", "noise"))
     rd.write_table("episodes", rows)
     rd.write_table("aggregate", agg)
@@ -99,6 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scale", default="default", choices=("tiny", "default", "paper"))
     p.add_argument("--prepare-only", action="store_true",
                    help="stop after the prior, the VAE and the demos (a later run resumes)")
+    p.add_argument("--pipeline", default="",
+                   help="the prepared folder (prior, VAE, demos) to use (default: OUT/pipeline)")
+    p.add_argument("--shard", default="",
+                   help="I/N: train only this worker's policies, aggregate nothing")
     add_dataclass_args(p, NoiseRobustnessConfig)
     args = p.parse_args(argv)
     base = paper_config() if args.scale == "paper" else NoiseRobustnessConfig(
@@ -107,10 +117,11 @@ def main(argv: list[str] | None = None) -> int:
         base = dataclasses.replace(base, num_demos=min(base.base.demos.num, 4), epochs=10,
                                    eval_every=5, seeds=(0,))
     cfg = dataclass_from_args(base, args)
+    pipeline = Path(args.pipeline) if args.pipeline else None
     if args.prepare_only:
-        prepare(cfg.base, Path(args.out) / "pipeline")
+        prepare(cfg.base, pipeline or Path(args.out) / "pipeline")
         return 0
-    run(cfg, Path(args.out))
+    run(cfg, Path(args.out), pipeline, args.shard)
     return 0
 
 

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from dexjax.configs import add_dataclass_args, dataclass_from_args
 from dexjax.evaluate.metrics import aggregate, format_table
-from dexjax.pipeline import HEADS, QuickstartConfig, prepare, quickstart_config, train_and_evaluate
+from dexjax.pipeline import (HEADS, QuickstartConfig, prepare, quickstart_config, shard_jobs,
+                             train_and_evaluate)
 from dexjax.results import ResultsDir
 
 
@@ -42,21 +43,24 @@ class NumDemosConfig:
                              f"{self.seeds}: expected positive values")
 
 
-def run(cfg: NumDemosConfig, out: Path) -> list[dict]:
-    rd = ResultsDir(out)
-    rd.write_config(cfg, study="num_demos")
-    prep = prepare(cfg.base, out / "pipeline")
+def run(cfg: NumDemosConfig, out: Path, pipeline: Path | None = None,
+        shard: str = "") -> list[dict] | None:
+    """The study into ``out``; ``pipeline`` and ``shard`` as in noise_robustness.run."""
+    prep = prepare(cfg.base, pipeline or out / "pipeline")
     usable = [k for k in cfg.num_demos if k <= len(prep.demos)]
     if len(usable) < len(cfg.num_demos):
         print(f"only {len(prep.demos)} validated demos: skipping num_demos "
               f"{sorted(set(cfg.num_demos) - set(usable))}")
     rows = []
-    for k in usable:
-        for seed in cfg.seeds:
-            for head in HEADS:
-                rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.epochs,
-                                           cfg.noise_levels, out / f"policy_{head}_k{k}_seed{seed}",
-                                           demos=prep.demos[:k], num_demos=k)
+    jobs = [(k, seed, head) for k in usable for seed in cfg.seeds for head in HEADS]
+    for k, seed, head in shard_jobs(jobs, shard):
+        rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.epochs,
+                                   cfg.noise_levels, out / f"policy_{head}_k{k}_seed{seed}",
+                                   demos=prep.demos[:k], num_demos=k)
+    if shard:
+        return None
+    rd = ResultsDir(out)
+    rd.write_config(cfg, study="num_demos", pipeline=str(pipeline or out / "pipeline"))
     agg = aggregate(rows, by=("head", "num_demos", "noise"))
     rd.write_table("episodes", rows)
     rd.write_table("aggregate", agg)
@@ -73,6 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="results/num_demos")
     p.add_argument("--scale", default="default", choices=("tiny", "default", "paper"))
+    p.add_argument("--pipeline", default="",
+                   help="the prepared folder (prior, VAE, demos) to use (default: OUT/pipeline)")
+    p.add_argument("--shard", default="",
+                   help="I/N: train only this worker's policies, aggregate nothing")
     add_dataclass_args(p, NumDemosConfig)
     args = p.parse_args(argv)
     base = NumDemosConfig(base=quickstart_config(args.scale))
@@ -80,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         base = dataclasses.replace(base, epochs=500, seeds=(0, 1, 2))
     if args.scale == "tiny":
         base = dataclasses.replace(base, num_demos=(2, 4), epochs=10)
-    run(dataclass_from_args(base, args), Path(args.out))
+    run(dataclass_from_args(base, args), Path(args.out),
+        Path(args.pipeline) if args.pipeline else None, args.shard)
     return 0
 
 

@@ -9,6 +9,8 @@ drawn per episode). The two backends therefore run the same conditions with diff
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -99,17 +101,20 @@ def _steps(env_cfg, eval_cfg: EvalConfig) -> int:
 
 
 def make_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callable:
-    """episodes(params, keys [B]) -> per-episode metrics dict of [B] numpy arrays; one compiled
-    program over the batch, its episodes sharded over every visible device. The policy params are an argument, so one compiled function serves every checkpoint
-    or snapshot of the same config (epoch curves, seeds)."""
+    """episodes(policy, keys [B]) -> per-episode metrics dict of [B] numpy arrays; one compiled
+    program over the batch, its episodes sharded over every visible device. The policy's params,
+    normalisation and decoder params are arguments, so one compiled function serves every
+    checkpoint, seed and demo set of the same configs (``policy`` here only fixes the shapes)."""
     from dexjax.sim import env as senv
 
     env_cfg = dataclasses.replace(env_cfg, noise_scale=float(eval_cfg.noise))
     m = senv.make_mjx_model(env_cfg) if m is None else m
     steps = _steps(env_cfg, eval_cfg)
 
-    def episode(params, key):
-        plan = make_plan_fn(dataclasses.replace(policy, params=params))
+    def episode(arrays, key):
+        params, norm, decoder_params = arrays
+        plan = make_plan_fn(dataclasses.replace(policy, params=params, norm=norm,
+                                                decoder_params=decoder_params))
         state = senv.reset(m, env_cfg, key)
         carry, _ = rollout(
             policy.cfg.policy,
@@ -124,7 +129,21 @@ def make_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callable
 
     # Episodes are spread over every visible device (dexjax.parallel); one device: jit(vmap).
     run = make_sharded(episode, num_shared=1)
-    return lambda params, keys: run((params,), (np.asarray(keys),))
+    return lambda pol, keys: run(((pol.params, pol.norm, pol.decoder_params),),
+                                 (np.asarray(keys),))
+
+
+_MJX_EPISODES: dict = {}
+
+
+def cached_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig) -> Callable:
+    """``make_mjx_episodes`` built once per process for each (policy architecture, VAE config,
+    task, noise, robot mode, steps): the seeds and heads of a study share compiled programs."""
+    key = (policy.cfg.policy, policy.vae_config, env_cfg, float(eval_cfg.noise),
+           eval_cfg.real_robot, _steps(env_cfg, eval_cfg))
+    if key not in _MJX_EPISODES:
+        _MJX_EPISODES[key] = make_mjx_episodes(policy, env_cfg, eval_cfg)
+    return _MJX_EPISODES[key]
 
 
 def evaluate_mjx(
@@ -151,7 +170,7 @@ def evaluate_mjx(
             else chunk
         )
         keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(padded))
-        res = jax.device_get(fn(policy.params, keys))
+        res = jax.device_get(fn(policy, keys))
         for k, v in res.items():
             out.setdefault(k, []).append(np.asarray(v)[: len(chunk)])
     metrics = {k: np.concatenate(v) for k, v in out.items()}
@@ -276,36 +295,43 @@ class EpochEvaluator:
     """An ``eval_fn`` for dexjax.train.policy.fit (epoch curves): evaluates every condition on
     each call and keeps every episode row (with an ``epoch`` column) in ``self.rows``.
 
-    Each condition compiles once (on the first call) and reuses that function for later params,
-    so one EpochEvaluator serves one training run (the same config, normalisation and VAE).
+    MJX conditions compile once per process (``cached_mjx_episodes``); C-MuJoCo conditions keep
+    one environment each. With ``rows_path`` (a .jsonl file) the rows are written after every
+    call, atomically, and read back on construction, so a training run resumed from its
+    checkpoint keeps the evaluations of the epochs before it (a re-evaluated epoch replaces its
+    old rows).
 
     Args:
         env_cfg: the task.
         conditions: name -> EvalConfig (e.g. {"clean": EvalConfig(noise=0.0), "noisy": ...}).
+        rows_path: where the rows live between runs (None: memory only).
         extra: constant columns of every row (e.g. head="latent", demos=15).
 
     Returns (per call): {"<name>/final_dist_m", "<name>/success_rate", "<name>/nan_episodes"}.
     """
 
-    def __init__(self, env_cfg, conditions: dict, **extra):
+    def __init__(self, env_cfg, conditions: dict, rows_path: Path | None = None, **extra):
         self.env_cfg = env_cfg
         self.conditions = dict(conditions)
         self.extra = extra
-        self.rows: list[dict] = []
-        self._compiled: dict[str, Callable] = {}
+        self.rows_path = None if rows_path is None else Path(rows_path)
+        self.rows: list[dict] = read_rows(self.rows_path) if self.rows_path else []
         self._envs: dict[str, Any] = {}
         self._plan: Callable | None = None
+
+    def evaluated_epochs(self) -> set[int]:
+        """Epochs whose rows are complete for every condition."""
+        done = [{r["epoch"] for r in self.rows if r["config"] == name} for name in self.conditions]
+        return set.intersection(*done) if done else set()
 
     def __call__(self, policy, epoch: int) -> dict:
         out = {}
         for name, ev in self.conditions.items():
             extra = {"epoch": epoch, "noise": ev.noise, "backend": ev.backend, **self.extra}
             if ev.backend == "mjx":
-                if name not in self._compiled:
-                    self._compiled[name] = make_mjx_episodes(policy, self.env_cfg, ev)
-                rows = evaluate_mjx(
-                    policy, self.env_cfg, ev, name, episodes_fn=self._compiled[name], **extra
-                )
+                rows = evaluate_mjx(policy, self.env_cfg, ev, name,
+                                    episodes_fn=cached_mjx_episodes(policy, self.env_cfg, ev),
+                                    **extra)
             else:
                 if name not in self._envs:
                     from dexjax.sim.cenv import CEnv
@@ -329,9 +355,27 @@ class EpochEvaluator:
                     plan_fn=lambda b, o, p, w=params: self._plan(w, b, o, p),
                     **extra,
                 )
-            self.rows.extend(rows)
+            self.rows = [r for r in self.rows
+                         if not (r["config"] == name and r["epoch"] == epoch)] + rows
             agg = aggregate(rows, resamples=1000)[0]
             out[f"{name}/final_dist_m"] = agg["final_dist_m"]
             out[f"{name}/success_rate"] = agg["success_rate"]
             out[f"{name}/nan_episodes"] = agg["nan_episodes"]
+        if self.rows_path is not None:
+            write_rows(self.rows_path, self.rows)
         return out
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """Episode rows as JSON lines, written to a temporary file and renamed (atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    os.replace(tmp, path)
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows ``write_rows`` wrote ([] when the file does not exist)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -313,6 +313,20 @@ def _save(ckpt: Checkpointer, state: TrainState, data: VAEData, config: dict) ->
     )
 
 
+def vae_finished(out_dir: str | Path, cfg: VAEConfig, train_cfg: TrainConfig) -> bool:
+    """True when ``out_dir`` holds the final checkpoint (step ``train_cfg.steps``) of exactly
+    this config: training it again would do nothing, so its prior is not needed."""
+    ckpt_dir = ResultsDir(out_dir).checkpoint_dir
+    if not Path(ckpt_dir).is_dir():
+        return False
+    ckpt = Checkpointer(ckpt_dir, max_to_keep=train_cfg.keep_checkpoints)
+    step = ckpt.latest_step()
+    if step is None or step < train_cfg.steps:
+        return False
+    _, meta = ckpt.read_meta(step)
+    return not config_differences(meta.get("config", {}), _run_config(cfg, train_cfg))
+
+
 def train_vae(
     cfg: VAEConfig,
     train_cfg: TrainConfig,
