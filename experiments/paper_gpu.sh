@@ -8,7 +8,8 @@
 # cover), then WORKERS processes share the GPU, each training its shard of the policies
 # (noise-robustness jobs first), with evaluations written to each policy's episodes.jsonl as they
 # happen. When every policy is done, the studies aggregate (tables, figures, summary.json).
-# With PACK_TAR, the folder is packed for the trip back without the prior's frames (the finished
+# With PACK_TAR, the folder is packed for the trip back (PACK_TAR.aa, .ab, ... of 15 MiB; unpack
+# with `cat PACK_TAR.* | tar x`) without the prior's frames (the finished
 # VAE does not need them) and without policy checkpoints (a policy cut off mid-run is trained
 # again from the start on the next call; a finished one is known by its episodes.jsonl).
 set -u
@@ -58,7 +59,7 @@ done
 if [ -n "$pack" ]; then
   ckpts=$res/pipeline/vae/checkpoints
   [ -d "$ckpts" ] && ls -d "$ckpts"/*/ 2>/dev/null | sort -V | head -n -1 | xargs -r rm -rf
-  tar cf "$pack" --exclude=prior.npz --exclude='policy_*/checkpoints' -C "$(dirname "$res")" \
-    "$(basename "$res")"
-  ls -la "$pack"
+  tar cf - --exclude=prior.npz --exclude='policy_*/checkpoints' -C "$(dirname "$res")" \
+    "$(basename "$res")" | split -b 15M - "$pack."
+  ls -la "$pack".*
 fi
