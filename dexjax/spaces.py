@@ -284,6 +284,63 @@ def from_anchor_frame(relative: jnp.ndarray, anchor: jnp.ndarray) -> jnp.ndarray
     return make_action(relative[..., HAND], pos, rot)
 
 
+def perturb_wrist(pose: jnp.ndarray, eps: jnp.ndarray, pos_sigma_m: float,
+                  rot_sigma_rad: float) -> jnp.ndarray:
+    """A pose [..., 25] with its wrist moved by ``pos_sigma_m * eps[..., :3]`` (m, world) and
+    turned by the rotation vector ``rot_sigma_rad * eps[..., 3:6]`` (world frame, left-multiplied);
+    the hand joints unchanged. eps: [..., 6] standard normal draws.
+
+    Used to train on anchors that are off the chunk's path (the VAE's anchor jitter), so a decoded
+    chunk can start away from its anchor and lead back: what a plan made on a sensed pose that has
+    drifted or is noisy needs."""
+    check_action_shape(pose, "pose")
+    pos = pose[..., WRIST_POS] + pos_sigma_m * eps[..., 0:3]
+    rot = axis_angle_to_matrix(rot_sigma_rad * eps[..., 3:6]) @ rot6d_to_matrix(pose[..., WRIST_ROT6D])
+    return make_action(pose[..., HAND], pos, rot)
+
+
+STATE_SOURCES: tuple[str, ...] = ("sensed", "estimate")
+"""What a plan starts from. "sensed": the sensed robot states as they come (the paper);
+"estimate": ``estimate_states`` of the sensed states and the commanded actions."""
+
+
+def estimate_states(sensed: jnp.ndarray, commanded: jnp.ndarray) -> jnp.ndarray:
+    """The robot states of a buffer, estimated from what was commanded and what was sensed.
+
+    The controller knows its commanded poses exactly; the sensed states differ from them by the
+    tracking error (slowly varying: the hand lags or is blocked by contact) plus sensor noise
+    (independent per frame). So each state is its commanded pose plus the buffer's MEAN offset:
+    joints and wrist position ``commanded + mean(sensed - commanded)``, wrist rotation
+    ``R_cmd mean(R_cmd^T R_sensed)``, the mean rotation projected back onto a rotation (rot6d's
+    Gram-Schmidt). Over L frames the noise shrinks by about sqrt(L); with no noise and a steady
+    offset the estimate is the sensed state.
+
+    Args:
+        sensed: [..., L, 25] sensed robot states, oldest first.
+        commanded: [..., L, 25] the commanded action in force at each of those frames (the one
+            that led to it).
+
+    Returns:
+        [..., L, 25] estimated states.
+    """
+    check_action_shape(sensed, "sensed")
+    check_action_shape(commanded, "commanded")
+    off = jnp.mean(sensed[..., :19] - commanded[..., :19], axis=-2, keepdims=True)
+    r_cmd = rot6d_to_matrix(commanded[..., WRIST_ROT6D])
+    rel = jnp.mean(jnp.swapaxes(r_cmd, -1, -2) @ rot6d_to_matrix(sensed[..., WRIST_ROT6D]), axis=-3)
+    rel = rot6d_to_matrix(matrix_to_rot6d(rel))[..., None, :, :]
+    return make_action(commanded[..., HAND] + off[..., HAND], commanded[..., WRIST_POS]
+                       + off[..., WRIST_POS], r_cmd @ rel)
+
+
+def plan_states(sensed: jnp.ndarray, commanded: jnp.ndarray, state_source: str) -> jnp.ndarray:
+    """The states [..., L, 25] a plan is made from (STATE_SOURCES), from the sensed states and
+    commanded actions [..., L, 25]."""
+    if state_source not in STATE_SOURCES:
+        raise ValueError(f"state_source is {state_source!r}; expected one of {STATE_SOURCES}")
+    return estimate_states(sensed, commanded) if state_source == "estimate" else sensed
+
+
 def chunk_in_frame(chunk: jnp.ndarray, anchor: jnp.ndarray, chunk_frame: str) -> jnp.ndarray:
     """World chunk [..., N, 25] -> the representation ``chunk_frame`` (CHUNK_FRAMES): relative to
     ``anchor`` [..., 25] for "anchor", unchanged for "absolute"."""

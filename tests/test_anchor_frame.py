@@ -109,3 +109,87 @@ def test_loss_weights_measure_errors_in_tolerances():
                                   np.ones(25))
     with pytest.raises(ValueError, match="wrist_m"):
         spaces.Tolerances(wrist_m=0.0)
+
+
+def test_perturb_wrist_moves_and_turns_by_the_draw():
+    """The jittered pose against scipy: wrist at p + sigma_p eps_p, rotation exp(sigma_r eps_r) R
+    (world frame, left), joints untouched; zero sigmas give the pose back."""
+    rng = np.random.default_rng(3)
+    pose = random_chunk(rng, 4)
+    eps = rng.standard_normal((4, 6)).astype(np.float32)
+    out = np.asarray(spaces.perturb_wrist(jnp.asarray(pose), jnp.asarray(eps), 0.01, 0.05))
+    np.testing.assert_array_equal(out[:, :16], pose[:, :16])
+    np.testing.assert_allclose(out[:, 16:19], pose[:, 16:19] + 0.01 * eps[:, :3], atol=1e-6)
+    r0 = np.stack([pose[:, 19:22], pose[:, 22:25], np.cross(pose[:, 19:22], pose[:, 22:25])], -1)
+    want = Rotation.from_rotvec(0.05 * eps[:, 3:6]).as_matrix() @ r0
+    np.testing.assert_allclose(out[:, 19:22], want[:, :, 0], atol=2e-6)
+    np.testing.assert_allclose(out[:, 22:25], want[:, :, 1], atol=2e-6)
+    same = np.asarray(spaces.perturb_wrist(jnp.asarray(pose), jnp.asarray(eps), 0.0, 0.0))
+    np.testing.assert_allclose(same, pose, atol=2e-6)
+
+
+def test_anchor_jitter_widens_the_wrist_statistics_only():
+    """Chunks of a wrist that stays put, relative to a jittered anchor: the relative position's
+    std becomes the jitter's sigma (isotropic, so whatever the anchor's rotation), from the std
+    floor without jitter; the joints' statistics do not change."""
+    from dexjax.data.windows import chunk_stats
+
+    rng = np.random.default_rng(4)
+    frames = np.concatenate([random_chunk(rng, 40) for _ in range(50)]).astype(np.float32)
+    frames[:, 16:19] = 0.1  # the wrist stays put
+    starts = np.concatenate([np.arange(0, 24) + 40 * s for s in range(50)])
+    m0, s0 = chunk_stats(frames, starts, 15, "anchor")
+    m1, s1 = chunk_stats(frames, starts, 15, "anchor", jitter=(0.02, 0.0))
+    np.testing.assert_allclose(m1[:16], m0[:16], atol=1e-6)
+    np.testing.assert_allclose(s1[:16], s0[:16], atol=1e-6)
+    np.testing.assert_allclose(s0[16:19], 1e-2)  # zero spread, clipped at the floor
+    np.testing.assert_allclose(s1[16:19], 0.02, rtol=0.1)
+
+
+def _with_rotation(state: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    return np.concatenate([state[..., :19], rot[..., :, 0], rot[..., :, 1]], axis=-1)
+
+
+def test_estimate_states_is_the_sensed_state_under_a_steady_offset():
+    """No noise, a constant tracking offset (joints, position, and a rotation R_off on the right):
+    commanded + mean offset gives the sensed states back (analytic case)."""
+    rng = np.random.default_rng(5)
+    commanded = random_chunk(rng, 10).astype(np.float64)
+    r_off = Rotation.from_rotvec([0.02, -0.05, 0.03]).as_matrix()
+    r_cmd = np.stack([commanded[:, 19:22], commanded[:, 22:25],
+                      np.cross(commanded[:, 19:22], commanded[:, 22:25])], -1)
+    sensed = _with_rotation(commanded, r_cmd @ r_off)
+    sensed[:, :19] += rng.normal(0, 0.01, 19)  # the same offset in every frame
+    est = np.asarray(spaces.estimate_states(jnp.asarray(sensed, jnp.float32),
+                                            jnp.asarray(commanded, jnp.float32)))
+    np.testing.assert_allclose(est, sensed, atol=2e-5)
+
+
+def test_estimate_states_averages_the_noise_down():
+    """Sensed = commanded + i.i.d. noise (5 mm per axis, 1 deg per axis, as the paper's): the
+    estimate's error is about sigma / sqrt(L), far below the sensed state's."""
+    rng = np.random.default_rng(6)
+    L, trials = 10, 400
+    commanded = np.stack([random_chunk(rng, L) for _ in range(trials)]).astype(np.float64)
+    r_cmd = np.stack([commanded[..., 19:22], commanded[..., 22:25],
+                      np.cross(commanded[..., 19:22], commanded[..., 22:25])], -1)
+    noise_rot = Rotation.from_rotvec(rng.normal(0, np.radians(1.0), (trials * L, 3))).as_matrix()
+    sensed = _with_rotation(commanded, noise_rot.reshape(trials, L, 3, 3) @ r_cmd)
+    sensed[..., 16:19] += rng.normal(0, 0.005, (trials, L, 3))
+    est = np.asarray(spaces.estimate_states(jnp.asarray(sensed, jnp.float32),
+                                            jnp.asarray(commanded, jnp.float32)))
+    pos_err = est[..., 16:19] - commanded[..., 16:19]
+    assert abs(pos_err[:, -1].std() - 0.005 / np.sqrt(L)) < 0.0005
+    r_est = np.stack([est[..., 19:22], est[..., 22:25], np.cross(est[..., 19:22], est[..., 22:25])],
+                     -1)
+    ang = Rotation.from_matrix((np.swapaxes(r_cmd, -1, -2) @ r_est)[:, -1]).magnitude()
+    ang_sensed = Rotation.from_matrix((np.swapaxes(r_cmd, -1, -2) @ np.stack(
+        [sensed[..., 19:22], sensed[..., 22:25], np.cross(sensed[..., 19:22], sensed[..., 22:25])],
+        -1))[:, -1]).magnitude()
+    assert np.median(ang) < 0.45 * np.median(ang_sensed)
+
+
+def test_plan_states_names_a_bad_source():
+    x = jnp.zeros((10, 25))
+    with pytest.raises(ValueError, match="state_source is 'noisy'"):
+        spaces.plan_states(x, x, "noisy")

@@ -22,7 +22,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from dexjax.spaces import ACTION_DIM, chunk_in_frame
+from dexjax.spaces import ACTION_DIM, chunk_in_frame, perturb_wrist
 
 STD_FLOOR = 1e-2
 TRAIN, VAL = 0, 1
@@ -170,28 +170,38 @@ def gather_windows(frames: jnp.ndarray, starts: jnp.ndarray, n: int) -> jnp.ndar
     return jnp.take(frames, idx, axis=0)
 
 
-def gather_chunks(frames: jnp.ndarray, starts: jnp.ndarray, n: int,
-                  chunk_frame: str) -> jnp.ndarray:
+def gather_chunks(frames: jnp.ndarray, starts: jnp.ndarray, n: int, chunk_frame: str,
+                  jitter: tuple[float, float] = (0.0, 0.0),
+                  eps: jnp.ndarray | None = None) -> jnp.ndarray:
     """Chunks of n frames with their anchor: the window of n + 1 frames at each start, its frame 0
     the anchor (the pose the hand is at when the chunk starts) and frames 1 .. n the chunk,
     expressed in ``chunk_frame`` (dexjax.spaces.chunk_in_frame). frames: [F, 25] physical units;
-    starts: [B] starts of windows of n + 1 frames (``window_starts(..., n + 1)``) -> [B, n, 25]."""
+    starts: [B] starts of windows of n + 1 frames (``window_starts(..., n + 1)``) -> [B, n, 25].
+
+    With ``eps`` [B, 6] standard normal draws, each anchor is first moved by ``jitter`` =
+    (position sigma m, rotation sigma rad) (dexjax.spaces.perturb_wrist)."""
     w = gather_windows(frames, starts, n + 1)
-    return chunk_in_frame(w[:, 1:], w[:, 0], chunk_frame)
+    anchor = w[:, 0] if eps is None else perturb_wrist(w[:, 0], eps, *jitter)
+    return chunk_in_frame(w[:, 1:], anchor, chunk_frame)
 
 
 def chunk_stats(frames: np.ndarray, starts: np.ndarray, n: int, chunk_frame: str,
-                max_chunks: int = 65536, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                max_chunks: int = 65536, seed: int = 0,
+                jitter: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Per-dimension mean and std [25] (std clipped at 1e-2) of the chunks ``gather_chunks``
-    makes, over at most ``max_chunks`` starts drawn without replacement (fixed seed): the
-    normalisation of chunks in their representation."""
+    makes (with anchor ``jitter``, drawn from ``seed``), over at most ``max_chunks`` starts drawn
+    without replacement (fixed seed): the normalisation of chunks in their representation."""
     starts = np.asarray(starts)
     if len(starts) == 0:
         raise ValueError("chunk_stats: no window starts given")
+    rng = np.random.default_rng(seed)
     if len(starts) > max_chunks:
-        starts = np.sort(np.random.default_rng(seed).choice(starts, max_chunks, replace=False))
+        starts = np.sort(rng.choice(starts, max_chunks, replace=False))
+    eps = rng.standard_normal((len(starts), 6)).astype(np.float32) if any(jitter) else None
     chunks = [np.asarray(gather_chunks(jnp.asarray(frames), jnp.asarray(starts[i:i + 8192]), n,
-                                       chunk_frame)) for i in range(0, len(starts), 8192)]
+                                       chunk_frame, jitter,
+                                       None if eps is None else jnp.asarray(eps[i:i + 8192])))
+              for i in range(0, len(starts), 8192)]
     return compute_stats(np.concatenate(chunks).reshape(-1, ACTION_DIM))
 
 

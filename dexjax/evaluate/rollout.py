@@ -46,6 +46,7 @@ import numpy as np
 from flax import struct
 
 from dexjax.models.policy import PolicyConfig, execute_slice
+from dexjax.spaces import plan_states
 
 PlanFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
@@ -53,11 +54,13 @@ PlanFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 @struct.dataclass
 class RolloutCarry:
     """The loop's state. env: the env state; buffer: [L, A] latest sensed states, oldest first;
-    count: int32 [] real states in the buffer (<= L); object_pose: [7] latest sensed;
-    t: int32 [] steps executed."""
+    commanded: [L, A] the action in force at each of them (the sensed state after reset for
+    the first); count: int32 [] real states in the buffer (<= L); object_pose: [7] latest
+    sensed; t: int32 [] steps executed."""
 
     env: Any
     buffer: jax.Array
+    commanded: jax.Array
     count: jax.Array
     object_pose: jax.Array
     t: jax.Array
@@ -96,6 +99,7 @@ def initial_carry(cfg: PolicyConfig, env_state: Any, observe_fn: Callable) -> Ro
     return RolloutCarry(
         env=env_state,
         buffer=jnp.tile(s[None], (cfg.past_len, 1)),
+        commanded=jnp.tile(s[None], (cfg.past_len, 1)),
         count=jnp.int32(1),
         object_pose=o,
         t=jnp.int32(0),
@@ -119,7 +123,8 @@ def rollout(
 
     Args:
         cfg: the policy config (L, n, N, H).
-        plan_fn: (buffer [L, A], object_pose [7], pad [L]) -> tau [N, A].
+        plan_fn: (buffer [L, A], object_pose [7], pad [L]) -> tau [N, A]; the buffer holds
+            cfg.state_source's states (dexjax.spaces.plan_states).
         step_fn: (env_state, action [A]) -> env_state.
         observe_fn: env_state -> (robot_state [A], object_pose [7]).
         env_state: the state right after reset.
@@ -142,9 +147,11 @@ def rollout(
         if real_robot:
             s = action.astype(carry.buffer.dtype)
         buffer = jnp.concatenate([carry.buffer[1:], s[None]], axis=0)
+        commanded = jnp.concatenate([carry.commanded[1:], action[None].astype(buffer.dtype)], 0)
         carry = RolloutCarry(
             env=env,
             buffer=jnp.where(live, buffer, carry.buffer),
+            commanded=jnp.where(live, commanded, carry.commanded),
             count=jnp.where(live, jnp.minimum(carry.count + 1, cfg.past_len), carry.count),
             object_pose=jnp.where(live, o, carry.object_pose),
             t=carry.t + live.astype(jnp.int32),
@@ -152,7 +159,8 @@ def rollout(
         return carry, (action, s)
 
     def one_plan(carry: RolloutCarry, _):
-        tau = plan_fn(carry.buffer, carry.object_pose, pad_mask(cfg, carry.count))
+        seen = plan_states(carry.buffer, carry.commanded, cfg.state_source)
+        tau = plan_fn(seen, carry.object_pose, pad_mask(cfg, carry.count))
         carry, (acts, states) = jax.lax.scan(one_step, carry, tau[sl])
         return carry, (acts, states, tau) if record else None
 
@@ -196,6 +204,7 @@ def rollout_python_batch(
     _check(cfg, num_steps)
     obs = [tuple(np.asarray(x) for x in env.observe()) for env in envs]
     buffers = [[s] * cfg.past_len for s, _ in obs]
+    commanded = [[s] * cfg.past_len for s, _ in obs]
     objs = [o for _, o in obs]
     count = 1
     actions, states, plans = [], [], []
@@ -203,7 +212,11 @@ def rollout_python_batch(
     while len(actions) < num_steps:
         pad = np.broadcast_to(np.arange(cfg.past_len) < cfg.past_len - count,
                               (len(envs), cfg.past_len))
-        tau = np.asarray(plan_fn(np.stack([np.stack(b) for b in buffers]), np.stack(objs), pad))
+        seen = np.stack([np.stack(b) for b in buffers])
+        if cfg.state_source != "sensed":
+            seen = np.asarray(plan_states(jnp.asarray(seen), jnp.asarray(np.stack(
+                [np.stack(c) for c in commanded])), cfg.state_source), seen.dtype)
+        tau = np.asarray(plan_fn(seen, np.stack(objs), pad))
         plans.append(tau)
         for k in range(1, cfg.execute + 1):  # Algorithm 1: tau[L - n + k], 1-based
             if len(actions) == num_steps:
@@ -216,6 +229,7 @@ def rollout_python_batch(
                 if real_robot:
                     s = a[i].astype(buffers[i][0].dtype)
                 buffers[i] = buffers[i][1:] + [s]
+                commanded[i] = commanded[i][1:] + [a[i].astype(s.dtype)]
                 sensed.append(s)
             count = min(count + 1, cfg.past_len)
             actions.append(a)

@@ -37,7 +37,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dexjax.spaces import ACTION_DIM, OBJECT_FEATURE_DIM, check_chunk_frame
+from dexjax.spaces import ACTION_DIM, OBJECT_FEATURE_DIM, STATE_SOURCES, check_chunk_frame
 
 HEADS = ("latent", "direct")
 
@@ -70,6 +70,10 @@ class PolicyConfig:
         chunk_frame: how the chunk holds the wrist (dexjax.spaces.CHUNK_FRAMES), the VAE's:
             "anchor" = relative to the sensed state from which the chunk starts (``anchor_index``
             of the state buffer), "absolute" = world (the paper).
+        state_source: what the buffer holds when a plan is made (dexjax.spaces.STATE_SOURCES):
+            "sensed" states (the paper) or the "estimate" from the sensed states and the
+            commanded actions (dexjax.spaces.estimate_states: much less noisy); the anchor and
+            the inputs come from it, in training and at execution alike.
     """
 
     head: str = "latent"
@@ -90,9 +94,13 @@ class PolicyConfig:
     action_dim: int = ACTION_DIM
     object_dim: int = OBJECT_FEATURE_DIM
     chunk_frame: str = "anchor"
+    state_source: str = "sensed"
 
     def __post_init__(self):
         check_chunk_frame(self.chunk_frame, "PolicyConfig.chunk_frame")
+        if self.state_source not in STATE_SOURCES:
+            raise ValueError(f"PolicyConfig.state_source is {self.state_source!r}; expected one "
+                             f"of {STATE_SOURCES}")
         if self.head not in HEADS:
             raise ValueError(f"PolicyConfig.head is {self.head!r}; expected one of {HEADS}")
         for name in (

@@ -53,7 +53,8 @@ from flax import struct
 from dexjax.configs import from_dict, to_dict
 from dexjax.sim import noise
 from dexjax.models.policy import ACTPolicy, PolicyConfig, chunk_from_prediction, init_policy
-from dexjax.spaces import ACTION_DIM, Tolerances, chunk_in_frame, loss_weights, object_features
+from dexjax.spaces import (ACTION_DIM, Tolerances, chunk_in_frame, loss_weights, object_features,
+                           plan_states)
 
 STD_FLOOR = 1e-2
 Decoder = Callable[[jax.Array], jax.Array]
@@ -270,14 +271,19 @@ def gather_batch(data: PolicyData, cfg: PolicyConfig, widx: jax.Array,
     the evaluation's observation noise (dexjax.sim.noise, ``obs_noise`` x the paper's sigmas,
     one draw per state frame and its object pose): the input states, the object input and the
     anchor are noisy, and the target chunk is expressed relative to that noisy anchor, so that
-    anchor (+) target is still the demo's world chunk."""
+    anchor (+) target is still the demo's world chunk. The states are then ``cfg.state_source``'s
+    (dexjax.spaces.plan_states, with the demo's commanded actions), as at execution."""
     t = data.frame[widx]
-    si, spad, ti, tpad = window_indices(cfg, t, data.first[widx], data.last[widx])
+    first = data.first[widx]
+    si, spad, ti, tpad = window_indices(cfg, t, first, data.last[widx])
     states, obj = data.states[si], data.object_pose[si]  # [B, L, A], [B, L, 7]
     if key is not None and obs_noise > 0:
         eps = jax.random.normal(key, si.shape + (noise.NUM_NOISE,))
         noisy = lambda s, o, e: noise.apply_noise(jnp, s, o, e, obs_noise)
         states, obj = jax.vmap(jax.vmap(noisy))(states, obj, eps)
+    # the action in force at each state is the one before it (the demo's start action at first)
+    commanded = data.actions[jnp.maximum(si - 1, first[:, None])]
+    states = plan_states(states, commanded, cfg.state_source)
     return Batch(
         states=data.norm.states(states),
         state_pad=spad,

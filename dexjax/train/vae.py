@@ -18,6 +18,7 @@ any checkpoint sees exactly the batches of an uninterrupted one. An "epoch" is W
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from functools import partial
@@ -58,6 +59,11 @@ class TrainConfig:
         keep_checkpoints: how many checkpoints to keep.
         tolerances: the task's tolerances that weigh the reconstruction error per group of
             dimensions (dexjax.spaces.Tolerances; None = the paper's plain normalised MSE).
+        anchor_jitter_mm, anchor_jitter_deg: std of a random move (per axis, mm) and turn (per
+            rotation-vector axis, deg) of each training chunk's anchor (chunk_frame "anchor"
+            only; 0 = none), drawn afresh every step; the chunk statistics include it. A decoder
+            trained so can express chunks that start away from their anchor and lead back, which
+            is what a plan made on a drifted or noisy sensed pose needs.
     """
 
     steps: int = 2000
@@ -74,6 +80,13 @@ class TrainConfig:
     max_val_windows: int = 4096
     keep_checkpoints: int = 2
     tolerances: Tolerances | None = Tolerances()
+    anchor_jitter_mm: float = 0.0
+    anchor_jitter_deg: float = 0.0
+
+    @property
+    def anchor_jitter(self) -> tuple[float, float]:
+        """(position sigma m, rotation sigma rad) of the anchor jitter."""
+        return self.anchor_jitter_mm / 1000.0, math.radians(self.anchor_jitter_deg)
 
     def __post_init__(self):
         for name in (
@@ -98,7 +111,8 @@ class TrainConfig:
                 f"TrainConfig.eval_every={self.eval_every} must be a multiple of "
                 f"log_every={self.log_every}"
             )
-        for name in ("lr", "weight_decay", "grad_clip", "end_lr_frac"):
+        for name in ("lr", "weight_decay", "grad_clip", "end_lr_frac", "anchor_jitter_mm",
+                     "anchor_jitter_deg"):
             v = getattr(self, name)
             if not (0.0 <= v < float("inf")):
                 raise ValueError(f"TrainConfig.{name} must be finite and >= 0, got {v!r}")
@@ -143,7 +157,7 @@ class TrainState:
 
 
 def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int = 4096,
-              chunk_frame: str = "anchor") -> VAEData:
+              chunk_frame: str = "anchor", jitter: tuple[float, float] = (0.0, 0.0)) -> VAEData:
     """Chunks of ``chunk_len`` frames (and their anchors) of a PriorDataset, split by sequence
     (its ``split``), with the chunks' normalisation in ``chunk_frame``.
 
@@ -153,6 +167,8 @@ def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int 
         stride: frames between training window starts.
         max_val_windows: at most this many validation windows (stride 1, evenly subsampled).
         chunk_frame: dexjax.spaces.CHUNK_FRAMES.
+        jitter: the training anchor jitter (TrainConfig.anchor_jitter), included in the chunk
+            statistics ("anchor" frame only).
 
     Raises:
         ValueError: no training or no validation window of N + 1 frames.
@@ -175,7 +191,8 @@ def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int 
     if len(val) > max_val_windows:
         val = val[np.linspace(0, len(val) - 1, max_val_windows).round().astype(np.int64)]
     frames = np.asarray(prior.frames, np.float32)
-    mean, std = windows.chunk_stats(frames, train, chunk_len, chunk_frame)
+    mean, std = windows.chunk_stats(frames, train, chunk_len, chunk_frame,
+                                    jitter=jitter if chunk_frame == "anchor" else (0.0, 0.0))
     return VAEData(
         frames=jnp.asarray(frames, jnp.float32),
         train_starts=jnp.asarray(train, jnp.int32),
@@ -211,18 +228,24 @@ def init_state(cfg: VAEConfig, train_cfg: TrainConfig, key: jax.Array) -> TrainS
     return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=opt_state, key=k_run)
 
 
-def chunks_at(data: VAEData, starts: jax.Array, cfg: VAEConfig) -> jax.Array:
-    """[B, N, A] normalised chunks (in cfg.chunk_frame) of the windows at ``starts`` [B]."""
+def chunks_at(data: VAEData, starts: jax.Array, cfg: VAEConfig,
+              jitter: tuple[float, float] = (0.0, 0.0), eps: jax.Array | None = None) -> jax.Array:
+    """[B, N, A] normalised chunks (in cfg.chunk_frame) of the windows at ``starts`` [B]; with
+    ``eps`` [B, 6], anchors jittered by ``jitter`` (dexjax.data.windows.gather_chunks)."""
     from dexjax.data.windows import gather_chunks
 
-    tau = gather_chunks(data.frames, starts, cfg.chunk_len, cfg.chunk_frame)
+    tau = gather_chunks(data.frames, starts, cfg.chunk_len, cfg.chunk_frame, jitter, eps)
     return (tau - data.mean) / data.std
 
 
-def sample_batch(data: VAEData, key: jax.Array, batch_size: int, cfg: VAEConfig) -> jax.Array:
-    """[batch_size, N, A] normalised training chunks drawn with replacement."""
+def sample_batch(data: VAEData, key: jax.Array, batch_size: int, cfg: VAEConfig,
+                 jitter: tuple[float, float] = (0.0, 0.0)) -> jax.Array:
+    """[batch_size, N, A] normalised training chunks drawn with replacement; a nonzero ``jitter``
+    (position sigma m, rotation sigma rad) moves each anchor by a fresh draw."""
     idx = jax.random.randint(key, (batch_size,), 0, data.train_starts.shape[0])
-    return chunks_at(data, data.train_starts[idx], cfg)
+    use = any(jitter) and cfg.chunk_frame == "anchor"
+    eps = jax.random.normal(jax.random.fold_in(key, 1), (batch_size, 6)) if use else None
+    return chunks_at(data, data.train_starts[idx], cfg, jitter, eps)
 
 
 def make_update(
@@ -234,7 +257,7 @@ def make_update(
 
     def update(state: TrainState, data: VAEData) -> tuple[TrainState, dict]:
         k_batch, k_sample = jax.random.split(jax.random.fold_in(state.key, state.step))
-        tau = sample_batch(data, k_batch, train_cfg.batch_size, cfg)
+        tau = sample_batch(data, k_batch, train_cfg.batch_size, cfg, train_cfg.anchor_jitter)
         weights = loss_weights(data.std, train_cfg.tolerances)
         grads, metrics = grad_fn(state.params, cfg, tau, k_sample, state.step, weights)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -370,7 +393,7 @@ def train_vae(
                 "--out folder or the same settings to resume"
             )
     data = make_data(prior, cfg.chunk_len, train_cfg.stride, train_cfg.max_val_windows,
-                     cfg.chunk_frame)
+                     cfg.chunk_frame, train_cfg.anchor_jitter)
     state = init_state(cfg, train_cfg, jax.random.PRNGKey(train_cfg.seed))
     if resumed is not None:
         items, _ = ckpt.restore(
