@@ -94,7 +94,7 @@ class PolicyConfig:
     action_dim: int = ACTION_DIM
     object_dim: int = OBJECT_FEATURE_DIM
     chunk_frame: str = "anchor"
-    state_source: str = "sensed"
+    state_source: str = "estimate"
 
     def __post_init__(self):
         check_chunk_frame(self.chunk_frame, "PolicyConfig.chunk_frame")
