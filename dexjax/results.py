@@ -9,16 +9,22 @@
       summary.json        small scalars worth printing (optional)
 
 Tables are CSV (the standard library writes them; no pandas needed): a header line, then rows.
+
+Every file is written atomically (``atomic_open``): a crash mid-write leaves the previous file
+(or none), never a half-written one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as _dt
 import json
 import math
+import os
+import secrets
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import IO, Any, Iterable, Iterator, Mapping
 
 from dexjax.configs import to_dict
 
@@ -35,9 +41,8 @@ class ResultsDir:
         data = to_dict(cfg) if not isinstance(cfg, Mapping) else dict(cfg)
         data = {"study": study, "created": _dt.datetime.now(_dt.timezone.utc).isoformat(), **data,
                 **extra}
-        out = self.path / "config.json"
-        out.write_text(json.dumps(data, indent=2, default=str) + "\n")
-        return out
+        return atomic_write_text(self.path / "config.json",
+                                 json.dumps(data, indent=2, default=str) + "\n")
 
     def table_path(self, name: str) -> Path:
         (self.path / "tables").mkdir(exist_ok=True)
@@ -56,19 +61,48 @@ class ResultsDir:
         return write_csv(self.table_path(name), rows)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
-        out = self.path / "summary.json"
-        out.write_text(json.dumps(dict(summary), indent=2, default=float) + "\n")
-        return out
+        return atomic_write_text(self.path / "summary.json",
+                                 json.dumps(dict(summary), indent=2, default=float) + "\n")
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "w", newline: str | None = None) -> Iterator[IO]:
+    """Write ``path`` atomically: yields a new temporary file beside it (same folder, so the
+    rename stays on one file system), opened with ``mode`` "w" (text) or "wb" (bytes); on a clean
+    exit it is flushed, fsynced and renamed onto ``path`` (os.replace). On an exception the
+    temporary file is removed and ``path`` keeps its previous content (or stays absent). A process
+    killed mid-write leaves only a hidden ``.<name>.<random>.tmp`` beside ``path``."""
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_open: mode is {mode!r}; expected 'w' or 'wb'")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, mode.replace("w", "x"), newline=newline) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (``atomic_open``). Returns the path."""
+    with atomic_open(path) as fh:
+        fh.write(text)
+    return Path(path)
 
 
 def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any]]) -> Path:
+    """Write rows (dicts; columns in order of first appearance) as CSV, atomically."""
     rows = list(rows)
     fields: list[str] = []
     for r in rows:
         fields.extend(k for k in r if k not in fields)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as fh:
+    with atomic_open(path, newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         for r in rows:

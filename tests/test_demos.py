@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from dexjax.data.containers import Demo, HandMotion, Trajectory, save
+from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import (
     PHASES,
@@ -22,6 +22,7 @@ from dexjax.sim.demos import (
     load_demos,
     mean_start_action,
     preprocess,
+    write_dataset,
 )
 from dexjax.spaces import FINGER_KEYPOINTS, FINGERS
 
@@ -181,6 +182,36 @@ def test_bad_demos_get_errors_naming_demo_and_field(tmp_path):
         load_demos(tmp_path)
     with pytest.raises(ValueError, match="no index.json"):
         load_demos(tmp_path / "nothing")
+
+
+def test_a_crash_while_writing_leaves_no_index(tmp_path, monkeypatch):
+    """index.json goes last (and an old one first): a crash mid-way through the demo files leaves
+    no index.json, so the folder counts as not made, and no half-written demo file."""
+    files = {f"demo_{i}.npz": _demo(name=f"demo_{i}") for i in range(3)}
+    index = {"fps": 30.0, "demos": [{"name": f"demo_{i}", "file": f"demo_{i}.npz",
+                                     "passed": True} for i in range(3)]}
+    write_dataset(tmp_path, files, index)
+    assert len(load_demos(tmp_path)[0]) == 3
+    savez, calls = np.savez, []
+
+    def savez_crashing_on_the_second(fh, **arrays):
+        calls.append(1)
+        if len(calls) == 2:
+            fh.write(b"PK\x03\x04 half a zip")
+            raise OSError("simulated crash: disk full")
+        savez(fh, **arrays)
+
+    monkeypatch.setattr(np, "savez", savez_crashing_on_the_second)
+    with pytest.raises(OSError, match="disk full"):
+        write_dataset(tmp_path, files, index)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"demo_{i}.npz" for i in range(3)]
+    assert load(tmp_path / "demo_1.npz", expect=Demo).meta["name"] == "demo_1"  # the old one
+    with pytest.raises(ValueError, match="no index.json"):
+        load_demos(tmp_path)
+    monkeypatch.undo()
+    write_dataset(tmp_path, files, index)
+    demos, _ = load_demos(tmp_path)
+    assert [d.meta["name"] for d in demos] == ["demo_0", "demo_1", "demo_2"]
 
 
 def test_preprocess_undoes_a_known_time_warp():

@@ -1,5 +1,7 @@
-"""VAE training: resumption gives the uninterrupted result, checkpoints load, metrics in physical
-units, the CLI resumes, and the latent analysis helpers against brute force / closed forms."""
+"""VAE training: resumption gives the uninterrupted result (also after a crash mid-append to the
+metrics log), checkpoints load, metrics in physical units, the CLI resumes, bad priors and a
+diverging loss stop with errors, and the latent analysis helpers against brute force / closed
+forms."""
 
 from __future__ import annotations
 
@@ -13,7 +15,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_vae import TINY, write_smooth_prior
 
-from dexjax.train.metrics import action_errors, read_jsonl
+from dexjax.train.checkpoint import Checkpointer
+from dexjax.train.metrics import MetricsLog, action_errors, read_jsonl
 from dexjax.train.vae import TrainConfig, load_vae, train_vae
 
 TCFG = TrainConfig(
@@ -39,17 +42,63 @@ def full_run(prior, tmp_path_factory):
     return out, params, metrics
 
 
-def test_resumed_equals_uninterrupted(prior, full_run, tmp_path):
+def test_resumed_equals_uninterrupted(prior, full_run, tmp_path, capsys):
     _, params_full, metrics_full = full_run
     _, m1 = train_vae(TINY, TCFG, prior, tmp_path, stop_after=20, show_progress=False)
     assert m1["step"] == 20 and not (tmp_path / "summary.json").exists()
+    with open(tmp_path / "metrics.jsonl", "a") as fh:  # killed while appending the next line
+        fh.write('{"step": 30, "loss": 0.1')
     params, metrics = train_vae(TINY, TCFG, prior, tmp_path, show_progress=False)
+    assert "metrics.jsonl:3: dropped the unparseable last line" in capsys.readouterr().out
     assert metrics["step"] == 40
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(params_full)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-6)
     assert metrics["val_joint_rad"] == pytest.approx(metrics_full["val_joint_rad"], abs=1e-6)
     steps = [r["step"] for r in read_jsonl(tmp_path / "metrics.jsonl")]
     assert steps == [10, 20, 30, 40]
+
+
+def test_metrics_log_drops_only_a_partial_last_line(tmp_path, capsys):
+    path = tmp_path / "metrics.jsonl"
+    good = [{"step": s, "loss": 1.0 / s} for s in (10, 20, 30)]
+    path.write_text("".join(json.dumps(r) + "\n" for r in good) + '{"step": 40, "lo')
+    log = MetricsLog(path, resume_step=20)
+    assert "metrics.jsonl:4: dropped the unparseable last line" in capsys.readouterr().out
+    assert log.rows() == good[:2]
+    log.write({"step": 30, "loss": 0.5})
+    assert [r["step"] for r in log.rows()] == [10, 20, 30]
+    path.write_text(json.dumps(good[0]) + '\n{"step": 20, "lo\n' + json.dumps(good[2]) + "\n")
+    with pytest.raises(ValueError, match=r"metrics.jsonl:2: not a JSON line"):
+        MetricsLog(path, resume_step=30)
+    assert MetricsLog(path).rows() == []  # a fresh run starts empty, whatever the file held
+
+
+def test_prior_with_non_finite_frames_is_refused(prior, tmp_path):
+    """NaN frames in a validation sequence only (the train chunk statistics never see them)."""
+    from dexjax.data.windows import load_prior
+
+    p = load_prior(prior)
+    first = int(p.seq_offsets[np.flatnonzero(p.split == 1)[0]]) + 5
+    frames = p.frames.copy()
+    frames[first:first + 3, 0] = np.nan
+    bad = dataclasses.replace(p, frames=frames)
+    with pytest.raises(ValueError, match=rf"3 of {len(frames)} frames have NaN or infinite "
+                                         rf"values \(first: frame {first}\)"):
+        train_vae(TINY, TCFG, bad, tmp_path, show_progress=False)
+    assert Checkpointer(tmp_path / "checkpoints").all_steps() == []
+
+
+def test_non_finite_loss_stops_without_saving(prior, tmp_path):
+    """lr = 1e30: the loss overflows at step 3; the run stops there, naming the step, and keeps
+    the checkpoints of steps 1 and 2 (finite parameters) and their metrics lines."""
+    cfg = dataclasses.replace(TCFG, steps=10, lr=1e30, log_every=1, eval_every=1)
+    with pytest.raises(FloatingPointError, match=r"loss is (nan|inf) at step 3 .*expected finite"
+                                                 r".*stay at steps \[1, 2\]"):
+        train_vae(TINY, cfg, prior, tmp_path, show_progress=False)
+    assert Checkpointer(tmp_path / "checkpoints").all_steps() == [1, 2]
+    leaves = jax.tree.leaves(load_vae(tmp_path).params)
+    assert leaves and all(np.isfinite(np.asarray(x)).all() for x in leaves)
+    assert [r["step"] for r in read_jsonl(tmp_path / "metrics.jsonl")] == [1, 2]
 
 
 def test_results_folder_and_load(prior, full_run):

@@ -5,9 +5,9 @@ import jax
 import numpy as np
 import pytest
 
-from dexjax.data.windows import (STD_FLOOR, compute_stats, denormalize, gather_windows,
-                                 load_prior, normalize, save_prior, split_by_sequence,
-                                 window_starts)
+from dexjax.data.windows import (STD_FLOOR, check_finite_frames, compute_stats, denormalize,
+                                 gather_windows, load_prior, normalize, save_prior,
+                                 split_by_sequence, window_starts)
 
 
 def _toy(lengths, seed=0):
@@ -86,3 +86,36 @@ def test_save_load_round_trip_and_corrupt_file(tmp_path):
         load_prior(tmp_path / "p")
     with pytest.raises(ValueError, match="seq_offsets"):
         save_prior(tmp_path / "q", frames, offsets[:-1], split[:1], mean, std, {})
+
+
+def test_a_crash_while_saving_leaves_no_prior_npz(tmp_path, monkeypatch):
+    """A crash mid-write of prior.npz leaves no prior.npz (a rerun builds it again instead of
+    skipping the stage and failing on a truncated file), and no temporary file once handled."""
+    frames, offsets = _toy([20, 30])
+    split = np.array([0, 1], np.int8)
+    mean, std = compute_stats(frames)
+    save_prior(tmp_path, frames, offsets, split, mean, std, {"fps": 30, "build": 1})
+
+    def half_savez(fh, **_arrays):
+        fh.write(b"PK\x03\x04 half a zip")
+        raise OSError("simulated crash: disk full")
+
+    monkeypatch.setattr(np, "savez", half_savez)
+    with pytest.raises(OSError, match="disk full"):
+        save_prior(tmp_path, frames, offsets, split, mean, std, {"fps": 30, "build": 2})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["prior.json"]
+    with pytest.raises(FileNotFoundError, match="no prior here"):
+        load_prior(tmp_path)
+    monkeypatch.undo()
+    save_prior(tmp_path, frames, offsets, split, mean, std, {"fps": 30, "build": 3})
+    assert load_prior(tmp_path).info["build"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["prior.json", "prior.npz"]
+
+
+def test_non_finite_frames_are_named_by_count_and_first_index():
+    frames, _ = _toy([50])
+    check_finite_frames(frames)
+    frames[17, 3], frames[40, 0], frames[41, 24] = np.nan, np.inf, -np.inf
+    with pytest.raises(ValueError, match=r"3 of 50 frames have NaN or infinite values \(first: "
+                                         r"frame 17\)"):
+        check_finite_frames(frames)

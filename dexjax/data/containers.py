@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from dexjax.results import atomic_open
 from dexjax.spaces import ACTION_DIM, OBJECT_POSE_DIM
 
 _META_KEY = "__meta__"
@@ -160,7 +161,8 @@ _KINDS = {"HandMotion": HandMotion, "Trajectory": Trajectory, "Demo": Demo}
 
 
 def save(path: str | Path, item: HandMotion | Trajectory | Demo) -> Path:
-    """Write ``item`` to ``path`` (.npz). Returns the path written."""
+    """Write ``item`` to ``path`` (.npz), atomically (dexjax.results.atomic_open). Returns the
+    path written."""
     path = Path(path)
     kind = type(item).__name__
     if kind not in _KINDS:
@@ -178,8 +180,7 @@ def save(path: str | Path, item: HandMotion | Trajectory | Demo) -> Path:
         else:
             arrays[f.name] = np.asarray(value)
     arrays[_META_KEY] = np.asarray(json.dumps(meta))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as fh:
+    with atomic_open(path, "wb") as fh:
         np.savez(fh, **arrays)
     return path
 

@@ -22,6 +22,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax.results import atomic_open, atomic_write_text
 from dexjax.spaces import ACTION_DIM, chunk_in_frame, perturb_wrist
 
 STD_FLOOR = 1e-2
@@ -87,18 +88,31 @@ def check_prior_arrays(frames, seq_offsets, split, mean, std, where: str = "Prio
         raise ValueError(f"{where}: std has entries <= 0; expected positive (clipped at 1e-2)")
 
 
+def check_finite_frames(frames: np.ndarray) -> None:
+    """Raise ValueError naming the count and the first index of the frames [F, 25] that hold a
+    NaN or infinite value (a prior's build drops such frames, so a prior has none)."""
+    bad = np.flatnonzero(~np.isfinite(np.asarray(frames)).all(axis=1))
+    if len(bad):
+        raise ValueError(f"prior: {len(bad)} of {len(frames)} frames have NaN or infinite values "
+                         f"(first: frame {bad[0]}); expected finite frames (rebuild the prior)")
+
+
 def save_prior(out_dir: str | Path, frames: np.ndarray, seq_offsets: np.ndarray,
                split: np.ndarray, mean: np.ndarray, std: np.ndarray,
                info: dict[str, Any]) -> Path:
-    """Write prior.npz + prior.json into out_dir. Returns out_dir."""
+    """Write prior.json + prior.npz into out_dir, each atomically, any old prior.npz removed
+    first and the new one written last: a folder holds a prior.npz only when both files are
+    complete and of one build (a stage that skips on prior.npz existing never sees a partial
+    one). Returns out_dir."""
     check_prior_arrays(frames, seq_offsets, split, mean, std, where=str(out_dir))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "prior.npz", "wb") as fh:
+    (out / "prior.npz").unlink(missing_ok=True)
+    atomic_write_text(out / "prior.json", json.dumps(info, indent=2, default=_json_default) + "\n")
+    with atomic_open(out / "prior.npz", "wb") as fh:
         np.savez(fh, frames=np.asarray(frames, np.float32),
                  seq_offsets=np.asarray(seq_offsets, np.int64), split=np.asarray(split, np.int8),
                  mean=np.asarray(mean, np.float32), std=np.asarray(std, np.float32))
-    (out / "prior.json").write_text(json.dumps(info, indent=2, default=_json_default) + "\n")
     return out
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,6 +23,7 @@ from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import rollout, rollout_python
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
+from dexjax.results import atomic_write_text
 from dexjax.spaces import chunk_to_world, object_features
 
 BACKENDS = ("mjx", "c")
@@ -367,11 +367,8 @@ class EpochEvaluator:
 
 
 def write_rows(path: Path, rows: list[dict]) -> None:
-    """Episode rows as JSON lines, written to a temporary file and renamed (atomic)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    os.replace(tmp, path)
+    """Episode rows as JSON lines, written atomically (dexjax.results.atomic_write_text)."""
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def read_rows(path: Path) -> list[dict]:

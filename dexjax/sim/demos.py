@@ -20,7 +20,8 @@ Path of every demo (simulated or recorded alike, from a HandMotion with an objec
 The task (paper): the goal is the mean final object position of the passed demos, the start pose
 the mean first action (rot6d re-orthonormalised), the episode 1.1 x the demos' (aligned) length. ``task_config(index)`` gives the EnvConfig.
 
-On disk, ``<dir>/``:
+On disk, ``<dir>/`` (every file written atomically, index.json last: a folder is complete only
+when its index.json exists):
     index.json               config, goal, start action, reference, one record per demo
     demo_NNN.npz             Demo (dexjax.data.containers): actions [T, 25], robot_state [T, 25]
                              (measured in the validation replay, before each action),
@@ -40,6 +41,7 @@ import numpy as np
 
 from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
+from dexjax.results import atomic_write_text
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import DemonstratorConfig, demonstrate, record_object_track
 from dexjax.sim.task import EnvConfig
@@ -267,6 +269,7 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
     goal = np.mean([objs[i][-1, :3] for i in ok], axis=0)
     start = mean_start_action(np.stack([acts[i][0] for i in ok]))
     thr = dcfg.env.success_threshold
+    files: dict[str, HandMotion | Trajectory | Demo] = {}
     for i, r in enumerate(records):
         d = float(np.linalg.norm(np.asarray(r["replay_final_pos"]) - goal))
         r["final_dist_goal"] = d
@@ -275,9 +278,7 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
                     meta={k: r[k] for k in ("name", "seed", "passed", "reason", "replay_error",
                                             "final_dist_goal")})
         check_demo(demo, cfg.fps)
-        save(out / r["file"], demo)
-        save(out / r["raw"], motions[i])
-        save(out / r["retargeted"], trajs[i])
+        files.update({r["file"]: demo, r["raw"]: motions[i], r["retargeted"]: trajs[i]})
     # an episode lasts as long as the demos (aligned to one length) and a tenth more
     episode_len = max(dcfg.env.episode_len, math.ceil(1.1 * len(acts[0])))
     task = dataclasses.replace(dcfg.env, goal_pos=tuple(float(x) for x in goal),
@@ -292,13 +293,25 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
         "reference": names[al.reference], "config": to_dict(cfg), "task": to_dict(task),
         "demos": records,
     }
-    (out / INDEX).write_text(json.dumps(index, indent=2) + "\n")
+    write_dataset(out, files, index)
     for r in records:
         if not r["passed"]:
             log(f"FAILED validation: {r['name']}: {r['reason']} (excluded)")
     log(f"{len(passed)} of {len(records)} demos passed validation; "
         f"{index['num_success']} end within {thr * 1000:.0f} mm of the goal")
     return index
+
+
+def write_dataset(directory: str | Path, files: dict[str, HandMotion | Trajectory | Demo],
+                  index: dict) -> Path:
+    """Write a demo folder: any old index.json removed first, then each of ``files`` (path
+    relative to ``directory`` -> container) atomically, then index.json atomically, last: a
+    folder is complete only when its index.json exists. Returns the index path."""
+    out = Path(directory)
+    (out / INDEX).unlink(missing_ok=True)
+    for rel, item in files.items():
+        save(out / rel, item)
+    return atomic_write_text(out / INDEX, json.dumps(index, indent=2) + "\n")
 
 
 def read_index(directory: str | Path) -> dict:

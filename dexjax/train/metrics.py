@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax.results import atomic_write_text
 from dexjax.spaces import HAND, WRIST_POS, WRIST_ROT6D, rot6d_to_matrix
 
 
@@ -52,19 +53,18 @@ class MetricsLog:
     """Append-only JSON-lines log of training metrics (one dict per line, each with "step").
 
     Opening a log for a resumed run drops lines with step > ``resume_step`` (they were written
-    after the checkpoint the run resumes from, and will be written again).
+    after the checkpoint the run resumes from, and will be written again), and an unparseable
+    last line (what a crash mid-append leaves) with a printed note; the kept lines are rewritten
+    atomically. Opening one for a fresh run (``resume_step`` None) starts it empty.
     """
 
     def __init__(self, path: str | Path, resume_step: int | None = None):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        rows = read_jsonl(self.path) if self.path.exists() else []
-        if resume_step is None:
-            rows = []
-        else:
-            rows = [r for r in rows if r.get("step", 0) <= resume_step]
-        with open(self.path, "w") as fh:
-            fh.writelines(json.dumps(r) + "\n" for r in rows)
+        rows = []
+        if resume_step is not None and self.path.exists():
+            rows = [r for r in read_jsonl(self.path, drop_partial_last=True)
+                    if r.get("step", 0) <= resume_step]
+        atomic_write_text(self.path, "".join(json.dumps(r) + "\n" for r in rows))
 
     def write(self, row: Mapping[str, Any]) -> None:
         with open(self.path, "a") as fh:
@@ -74,15 +74,23 @@ class MetricsLog:
         return read_jsonl(self.path)
 
 
-def read_jsonl(path: str | Path) -> list[dict]:
-    """The dicts of a JSON-lines file; a line that is not JSON raises ValueError naming it."""
+def read_jsonl(path: str | Path, drop_partial_last: bool = False) -> list[dict]:
+    """The dicts of a JSON-lines file; a line that is not JSON raises ValueError naming the file
+    and line, except, with ``drop_partial_last``, the last non-empty line, which is dropped with
+    a printed note."""
+    lines = [(i + 1, line) for i, line in enumerate(Path(path).read_text().splitlines())
+             if line.strip()]
     rows = []
-    for i, line in enumerate(Path(path).read_text().splitlines()):
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path}:{i + 1}: not a JSON line ({e})") from e
+    for n, line in lines:
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            if drop_partial_last and n == lines[-1][0]:
+                print(f"{path}:{n}: dropped the unparseable last line ({len(line)} characters, "
+                      "the rest of an interrupted write)")
+                break
+            raise ValueError(f"{path}:{n}: not a JSON line ({e}); expected one JSON object "
+                             "per line") from e
     return rows
 
 

@@ -171,12 +171,14 @@ def make_data(prior: Any, chunk_len: int, stride: int = 1, max_val_windows: int 
             statistics ("anchor" frame only).
 
     Raises:
-        ValueError: no training or no validation window of N + 1 frames.
+        ValueError: a frame with a NaN or infinite value; no training or no validation window of
+            N + 1 frames.
     """
     from dexjax.data import windows
 
     if isinstance(prior, (str, Path)):
         prior = windows.load_prior(prior)
+    windows.check_finite_frames(prior.frames)
     split = np.asarray(prior.split)
     train_ids = np.flatnonzero(split == 0)
     val_ids = np.flatnonzero(split == 1)
@@ -379,6 +381,7 @@ def train_vae(
 
     Raises:
         ValueError: ``out_dir`` holds a checkpoint of another config, or a corrupt one.
+        FloatingPointError: the loss of a block became non-finite (its state is not saved).
     """
     rd = ResultsDir(out_dir)
     config = _run_config(cfg, train_cfg)
@@ -427,6 +430,12 @@ def train_vae(
         while step < end:
             nxt = min(end, (step // train_cfg.log_every + 1) * train_cfg.log_every)
             state, block = _run_block(cfg, train_cfg, state, data, nxt - step)
+            if not math.isfinite(float(block["loss"])):
+                raise FloatingPointError(
+                    f"the training loss is {float(block['loss'])} at step {nxt} (mean of steps "
+                    f"{step + 1}..{nxt}); expected finite. That state is not saved; the "
+                    f"checkpoints in {rd.checkpoint_dir} stay at steps {ckpt.all_steps()} (lower "
+                    f"TrainConfig.lr = {train_cfg.lr:g}?)")
             step = nxt
             row = {
                 "step": step,

@@ -1,0 +1,70 @@
+"""The results folder: its files are written atomically, so a crash mid-write leaves the previous
+file (or none), never a half-written one."""
+
+import json
+import os
+
+import pytest
+
+from dexjax.results import ResultsDir, atomic_open, atomic_write_text, read_csv
+
+
+class _Crash(Exception):
+    pass
+
+
+def _crash(*_args, **_kwargs):
+    raise _Crash("simulated crash")
+
+
+def test_crash_before_the_rename_keeps_the_previous_file(tmp_path, monkeypatch):
+    path = atomic_write_text(tmp_path / "a.json", "old\n")
+    monkeypatch.setattr(os, "replace", _crash)
+    with pytest.raises(_Crash):
+        atomic_write_text(path, "new\n")
+    assert path.read_text() == "old\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]  # no temporary file left
+
+
+def test_crash_mid_write_keeps_the_previous_file_or_none(tmp_path):
+    path = tmp_path / "sub" / "b.bin"
+    with pytest.raises(_Crash), atomic_open(path, "wb") as fh:
+        fh.write(b"half")
+        _crash()
+    assert not path.exists() and list(path.parent.iterdir()) == []
+    with atomic_open(path, "wb") as fh:
+        fh.write(b"whole")
+    with pytest.raises(_Crash), atomic_open(path, "wb") as fh:
+        fh.write(b"half")
+        _crash()
+    assert path.read_bytes() == b"whole" and list(path.parent.iterdir()) == [path]
+    with pytest.raises(ValueError, match=r"mode is 'a'; expected 'w' or 'wb'"):
+        with atomic_open(path, "a"):
+            pass
+
+
+class _Unprintable:
+    """A table value whose str() fails: the CSV writer dies after writing the rows before it."""
+
+    def __str__(self):
+        raise _Crash("simulated crash while writing a row")
+
+
+def test_results_dir_files_survive_a_crash(tmp_path, monkeypatch):
+    rd = ResultsDir(tmp_path)
+    rows = [{"seed": 0, "loss": 0.5}, {"seed": 1, "loss": 0.25}]
+    table = rd.write_table("metrics", rows)
+    with pytest.raises(_Crash):  # crash mid-write, after the header and the first row
+        rd.write_table("metrics", [{"seed": 2, "loss": 1.0}, {"seed": 3, "loss": _Unprintable()}])
+    assert read_csv(table) == rows
+    config = rd.write_config({"lr": 1e-3}, study="t")
+    summary = rd.write_summary({"step": 40})
+    monkeypatch.setattr(os, "replace", _crash)
+    with pytest.raises(_Crash):
+        rd.write_config({"lr": 2e-3}, study="t")
+    with pytest.raises(_Crash):
+        rd.write_summary({"step": 80})
+    assert json.loads(config.read_text())["lr"] == 1e-3
+    assert json.loads(summary.read_text()) == {"step": 40}
+    assert sorted(p.name for p in tmp_path.rglob("*")) == [
+        "config.json", "metrics.csv", "summary.json", "tables"]
