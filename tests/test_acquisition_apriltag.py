@@ -100,6 +100,34 @@ def test_video_round_trip(tmp_path):
     assert all(np.array_equal(a, b) for a, b in zip(at.read_video(folder), frames))
 
 
+def test_truncated_video_raises_naming_file_and_frame_counts(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for _ in range(40)]
+    path = sy.write_video(tmp_path / "v.avi", frames, fps=25.0)
+    assert len(list(at.read_video(path))) == 40
+    data = path.read_bytes()
+    (tmp_path / "cut.avi").write_bytes(data[: len(data) // 2])  # a copy that stopped half way
+    with pytest.raises(ValueError, match=r"video .*cut\.avi: read (\d|1\d|2[0-2]) frames but its "
+                                         r"container reports 40; the file is truncated"):
+        list(at.read_video(tmp_path / "cut.avi"))
+
+
+def test_frame_count_check_warns_when_it_cannot_tell():
+    import warnings
+
+    for reported in (0.0, -1.0, float("nan")):
+        with pytest.warns(RuntimeWarning, match=r"video v\.mp4: the container reports no frame "
+                                                r"count .*read 12 frames"):
+            at.check_frame_count("v.mp4", 12, reported)
+    with pytest.warns(RuntimeWarning, match=r"read 13 frames but its container reports only 12"):
+        at.check_frame_count("v.mp4", 13, 12.0)
+    with pytest.raises(ValueError, match=r"v\.mp4: read 11 frames but its container reports 12"):
+        at.check_frame_count("v.mp4", 11, 12.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        at.check_frame_count("v.mp4", 12, 12.0)
+
+
 OPENCV_YAML = """%YAML:1.0
 ---
 image_width: 1280

@@ -1,10 +1,13 @@
 """Rokoko glove stream: parser, loopback UDP reception with malformed packets, recording files."""
 
 import json
+import re
 import socket
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from dexjax.acquisition import glove as gl
@@ -55,8 +58,8 @@ def _bad_packets(valid_packet: bytes) -> dict[str, list[bytes]]:
                                           obj["scene"]["actors"][0]["body"].items()}
     return {
         "malformed": [b"\x00\xffgarbage", valid_packet[: len(valid_packet) // 2], b"[1, 2, 3]",
-                      b'{"scene": 5}', json.dumps(missing).encode(), json.dumps(nan).encode(),
-                      json.dumps(text).encode()],
+                      b'{"scene": 5}', json.dumps(missing).encode(), json.dumps(text).encode()],
+        "bad_number": [json.dumps(nan).encode()],
         "compressed_unsupported": [gl.LZ4_FRAME_MAGIC + b"\x40\x70rest-of-a-frame"],
         "no_hand": [json.dumps(left).encode()],
     }
@@ -98,7 +101,8 @@ def test_loopback_udp_with_malformed_and_out_of_order_packets():
     assert stats.received == len(stream)
     assert stats.accepted == n_valid
     assert stats.out_of_order == 2
-    assert stats.malformed == 7 + (1 if gl._lz4frame is not None else 0)
+    assert stats.malformed == 6 + (1 if gl._lz4frame is not None else 0)
+    assert stats.bad_number == 1
     assert stats.no_hand == 1
     assert stats.compressed_unsupported == (0 if gl._lz4frame is not None else 1)
 
@@ -131,8 +135,10 @@ def test_recording_round_trip_and_truncated_tail(tmp_path):
     path = gl.save_recording(tmp_path / "g.jsonl", rec)
     with open(path, "a") as fh:
         fh.write('{"t": 9.0, "kp": [[0.1, 0.2')  # a crash mid-line
-    back = gl.load_recording(path)
+    with pytest.warns(RuntimeWarning, match="skipped 1 of 31 sample lines .*line 32: not JSON"):
+        back = gl.load_recording(path)
     assert back.meta["skipped_lines"] == 1
+    assert back.meta["skipped"] == {"malformed": 1, "time_jump": 0, "out_of_order": 0}
     np.testing.assert_allclose(back.times, t)
     np.testing.assert_allclose(back.keypoints, rec.keypoints, atol=1e-6)
     (tmp_path / "x.jsonl").write_text('{"format": "other"}\n')
@@ -189,3 +195,262 @@ def test_record_udp_writes_a_loadable_recording(tmp_path):
     assert result["stats"].accepted == 5
     rec = gl.load_recording(path)
     assert rec.times.shape == (5,) and rec.meta["port"] == port
+
+
+# --------------------------------------------------------------------------------------------
+# Hostile input: datagrams and recording files
+
+
+def _packet_with(literal: str, *path: str) -> bytes:
+    """A valid packet whose field at ``path`` (under the actor's body, or "timestamp") is the raw
+    JSON text ``literal``."""
+    _, world, quat = _frame(0.5, seed=3)
+    obj = json.loads(gl.encode_packet(0.5, world, quat))
+    node = obj["scene"] if path == ("timestamp",) else obj["scene"]["actors"][0]["body"]
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = "__LITERAL__"
+    return json.dumps(obj).replace('"__LITERAL__"', literal).encode()
+
+
+def test_crashing_datagrams_are_rejected_and_counted():
+    big = gl.MAX_PAYLOAD_BYTES
+    cases = {  # datagram -> the PacketStats reason it must be counted under
+        b"[" * 60000: "too_deep",
+        b'{"scene": ' * 40 + b"1" + b"}" * 40: "too_deep",
+        _packet_with("9" * 400, "rightIndexTip", "position", "x"): "bad_number",
+        _packet_with("-" + "9" * 400, "timestamp"): "bad_number",
+        _packet_with("9" * 5000, "rightHand", "position", "y"): "bad_number",  # > int-str limit
+        _packet_with("1e308", "rightRingDistal", "position", "z"): "bad_number",
+        _packet_with("-Infinity", "rightHand", "rotation", "w"): "bad_number",
+        _packet_with("NaN", "timestamp"): "bad_number",
+        _packet_with("true", "rightHand", "position", "x"): "malformed",
+        ('{"name": "' + "[" * 60000 + '"}').encode(): "malformed",  # brackets in a string
+        _packet_with('"x"', "timestamp").decode().encode("utf-16"): "malformed",
+        b" " * (big + 1): "oversized",
+    }
+    if gl._lz4frame is not None:  # a 4 kB frame that inflates past the limit
+        cases[gl._lz4frame.compress(b"[" * (big + 10))] = "oversized"
+    parser = gl.GloveParser()
+    for data, reason in cases.items():
+        with pytest.raises(gl.PacketError) as err:
+            gl.packet_to_sample(gl.decode_datagram(data), gl.GloveConfig(), 0.0)
+        assert err.value.reason == reason, (data[:60], str(err.value))
+        assert parser.feed(data) is None
+    assert parser.feed(_packet_with("0.25", "rightHand", "position", "x")) is not None
+    want = {r: sum(1 for v in cases.values() if v == r) for r in gl.PacketStats.REASONS}
+    assert parser.stats.rejected() == want
+    assert parser.stats.accepted == 1 and parser.stats.skipped == len(cases)
+    with pytest.raises(gl.PacketError, match="nested 60000 levels deep; expected at most 32"):
+        gl.decode_datagram(b"[" * 60000)
+    with pytest.raises(gl.PacketError, match=r"rightIndexTip.position.x is inf; expected a finite"):
+        gl.packet_to_sample(gl.decode_datagram(_packet_with("9" * 400, "rightIndexTip",
+                                                            "position", "x")), gl.GloveConfig(), 0)
+    assert gl.json_depth(b'[{"a": "]]]}}[[", "b\\"[": [[1]]}]') == 4
+
+
+def _free_port() -> int:
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    return port
+
+
+def test_record_cli_survives_hostile_datagrams_and_prints_counts(tmp_path, capsys):
+    import threading
+    import time
+
+    from dexjax.cli import main as cli_main
+
+    port, path, result = _free_port(), tmp_path / "live.jsonl", {}
+    worker = threading.Thread(target=lambda: result.update(rc=cli_main(
+        ["record", "--listen-glove", str(path), "--port", str(port), "--seconds", "2"])))
+    worker.start()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
+
+    def send_good():
+        nonlocal sent
+        _, world, quat = _frame(sent / 50, seed=sent)
+        tx.sendto(gl.encode_packet(sent / 50, world, quat), ("127.0.0.1", port))
+        sent += 1
+        time.sleep(0.02)
+
+    try:  # good packets until the recorder has written one (its socket is bound)
+        while worker.is_alive() and sent < 100 and not (
+                path.exists() and path.read_text().count("\n") >= 2):
+            send_good()
+        tx.sendto(b"[" * 60000, ("127.0.0.1", port))
+        tx.sendto(_packet_with("9" * 400, "rightIndexTip", "position", "x"), ("127.0.0.1", port))
+        for _ in range(5):
+            send_good()
+    finally:
+        tx.close()
+        worker.join(timeout=6.0)
+    assert result.get("rc") == 0
+    out = capsys.readouterr().out
+    stats = json.loads(next(line for line in out.splitlines() if line.startswith("{")))
+    assert stats["too_deep"] == 1 and stats["bad_number"] == 1
+    assert stats["accepted"] >= 6
+    assert gl.load_recording(path).times.shape == (stats["accepted"],)
+
+
+def _saved_recording(tmp_path, n: int = 30):
+    """A recording of n samples at 60 Hz, saved; returns it, its path and its lines (bytes)."""
+    samples = []
+    for i in range(n):
+        kp, world, quat = _frame(i / 60, seed=i)
+        samples.append(gl.GloveSample(i / 60, kp, world[0], quat))
+    rec = gl.GloveRecording.from_samples(samples, {"side": "right"})
+    path = gl.save_recording(tmp_path / "g.jsonl", rec)
+    return rec, path, path.read_bytes().splitlines()
+
+
+@pytest.mark.parametrize("rows, value", [((10,), 1e9), ((0,), 1e9), ((29,), -1e9),
+                                         ((10, 11), 1e9), ((15,), 3.0)])
+def test_recording_time_jump_is_skipped_and_the_rest_kept(tmp_path, rows, value):
+    rec, path, lines = _saved_recording(tmp_path)
+    for k, row in enumerate(rows):  # sample row is on file line row + 2
+        d = json.loads(lines[row + 1])
+        d["t"] = value + 0.01 * k
+        lines[row + 1] = json.dumps(d).encode()
+    path.write_bytes(b"\n".join(lines) + b"\n")
+    with pytest.warns(RuntimeWarning, match=rf"time_jump {len(rows)}\): line {rows[0] + 2}: "
+                                            + re.escape(f"t = {value:.6g} s is more than 1 s")):
+        back = gl.load_recording(path)
+    keep = ~np.isin(np.arange(30), rows)
+    np.testing.assert_allclose(back.times, rec.times[keep])
+    np.testing.assert_allclose(back.keypoints, rec.keypoints[keep], atol=1e-6)
+    assert back.meta["skipped"] == {"malformed": 0, "time_jump": len(rows), "out_of_order": 0}
+
+
+def _set(key, value):
+    def edit(line: bytes) -> bytes:
+        d = json.loads(line)
+        d[key] = value(d[key])
+        return json.dumps(d).encode()
+    return edit
+
+
+@pytest.mark.parametrize("edit, message", [
+    (_set("hand_pos", lambda v: v[:2]), r"hand_pos has shape \[2\]; expected \[3\]"),
+    (_set("kp", lambda v: v[:20]), r"kp has shape \[20, 3\]; expected \[21, 3\]"),
+    (_set("t", lambda v: float("nan")), r"t is nan; expected a finite number of seconds"),
+    (_set("t", lambda v: "soon"), r"t is 'soon'; expected a finite number of seconds"),
+    (_set("hand_quat", lambda v: "quat"), r"hand_quat is not an array of numbers"),
+    (lambda line: re.sub(rb'"kp": \[\[[^,]+', b'"kp": [[' + b"9" * 400, line),
+     r"kp has non-finite values"),  # a 400-digit integer
+    (lambda line: re.sub(rb'"kp": \[\[[^,]+', b'"kp": [[1e999', line),
+     r"kp has non-finite values"),
+    (lambda line: line.replace(b'"hand_quat"', b'"quat"'), r"missing field\(s\) hand_quat"),
+    (lambda line: b"[" * 60000, r"JSON nested 60000 levels deep; expected at most 32"),
+    (lambda line: b"[1, 2]", r"a JSON list; expected an object"),
+    (lambda line: b"\xff\xfe" + line, r"not UTF-8"),
+])
+def test_recording_malformed_line_is_skipped_and_the_rest_kept(tmp_path, edit, message):
+    rec, path, lines = _saved_recording(tmp_path)
+    lines[5] = edit(lines[5])  # sample 4, file line 6
+    path.write_bytes(b"\n".join(lines) + b"\n")
+    with pytest.warns(RuntimeWarning, match=rf"skipped 1 of 30 sample lines \(malformed 1\): "
+                                            rf"line 6: {message}"):
+        back = gl.load_recording(path)
+    keep = np.arange(30) != 4
+    np.testing.assert_allclose(back.times, rec.times[keep])
+    np.testing.assert_allclose(back.keypoints, rec.keypoints[keep], atol=1e-6)
+    np.testing.assert_allclose(back.hand_pos, rec.hand_pos[keep], atol=1e-6)
+    assert back.meta["skipped"] == {"malformed": 1, "time_jump": 0, "out_of_order": 0}
+    assert back.meta["skipped_lines"] == 1
+
+
+def test_recording_repeated_and_late_samples_are_counted(tmp_path):
+    rec, path, lines = _saved_recording(tmp_path)
+    lines.insert(8, lines[7])  # sample 6 twice (file lines 8, 9)
+    lines.insert(20, lines[12])  # sample 10 again after sample 18
+    path.write_bytes(b"\n".join(lines) + b"\n")
+    with pytest.warns(RuntimeWarning, match=r"\(out_of_order 2\): line 9: t = 0.1 s is not "
+                                            r"after.*; line 21: t = 0.166667 s"):
+        back = gl.load_recording(path)
+    np.testing.assert_allclose(back.times, rec.times)
+    assert back.meta["skipped"] == {"malformed": 0, "time_jump": 0, "out_of_order": 2}
+
+
+def test_time_outliers_flag_corrupt_times_not_gaps():
+    t = np.concatenate([np.arange(50), 600 + np.arange(50), 6000 + np.arange(20)]) / 60
+    assert not gl.time_outliers(t).any()  # gaps of 8.3 s and 90 s are not jumps
+    bad = t.copy()
+    rows = [0, 20, 21, 22, 49, 119]
+    bad[rows] = [1e9, 1e9, 1e9 + 0.01, -3.0, 50.0, 0.0]
+    np.testing.assert_array_equal(np.flatnonzero(gl.time_outliers(bad)), rows)
+    assert not gl.time_outliers(np.array([0.0, 50.0])).any()  # too few to tell
+    assert gl.time_outliers(np.zeros(0)).shape == (0,)
+    np.testing.assert_array_equal(gl.increasing(np.array([0.0, 1, 1, 0.5, 2])),
+                                  [True, True, False, False, True])
+
+
+# --------------------------------------------------------------------------------------------
+# Fuzz: nothing a datagram holds raises anything but PacketError, and every one is counted
+
+_JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers(-10**400, 10**400) | st.text(max_size=8),
+    lambda inner: (st.lists(inner, max_size=4)
+                   | st.dictionaries(st.sampled_from(["scene", "actors", "body", "rightHand",
+                                                      "position", "x", "timestamp", "name"])
+                                     | st.text(max_size=6), inner, max_size=4)),
+    max_leaves=20)
+
+
+def _leaf_paths(node, prefix=()):
+    """Every key path of a nested dict/list JSON object."""
+    items = node.items() if isinstance(node, dict) else enumerate(node)
+    for k, v in items:
+        yield prefix + (k,)
+        if isinstance(v, (dict, list)):
+            yield from _leaf_paths(v, prefix + (k,))
+
+
+@st.composite
+def _mutated_packets(draw) -> bytes:
+    """A valid packet with one field (at any depth) replaced by random JSON."""
+    _, world, quat = _frame(0.1, seed=draw(st.integers(0, 3)))
+    obj = json.loads(gl.encode_packet(draw(st.floats(-1e3, 1e3)), world, quat))
+    paths = list(_leaf_paths(obj))
+    path = paths[draw(st.integers(0, len(paths) - 1))]
+    node = obj
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = draw(_JSON_VALUES)
+    return json.dumps(obj).encode()
+
+
+_DATAGRAMS = st.one_of(
+    st.binary(max_size=300),
+    _JSON_VALUES.map(lambda v: json.dumps(v).encode()),
+    _mutated_packets(),
+    st.integers(1, 3000).map(lambda n: b"[" * n + b"]" * n),
+    st.integers(1, 3000).map(lambda n: b'{"a":' * n + b"0" + b"}" * n),
+    st.integers(300, 6000).map(lambda n: _packet_with("9" * n, "rightHand", "position", "z")),
+    st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999", "-0.0"]).map(
+        lambda v: _packet_with(v, "timestamp")),
+    st.binary(max_size=60).map(lambda b: gl.LZ4_FRAME_MAGIC + b),
+)
+
+
+@settings(max_examples=200, deadline=None, database=None)
+@given(st.lists(_DATAGRAMS, min_size=1, max_size=4))
+def test_fuzz_parser_raises_only_packet_error_and_counts_every_datagram(datagrams):
+    import warnings
+
+    parser = gl.GloveParser()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy overflow or other warning either
+        for data in datagrams:
+            try:
+                gl.packet_to_sample(gl.decode_datagram(data), gl.GloveConfig(), 0.0)
+            except gl.PacketError as e:
+                assert e.reason in gl.PacketStats.REASONS
+            sample = parser.feed(data, recv_time=0.0)
+            assert sample is None or np.isfinite(sample.keypoints).all()
+    stats = parser.stats
+    assert stats.received == len(datagrams)
+    assert stats.accepted + sum(stats.rejected().values()) == stats.received

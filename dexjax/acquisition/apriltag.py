@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from pathlib import Path
 
 import cv2
@@ -617,8 +618,32 @@ def track_frames(frames, layout: TagLayout, intr: CameraIntrinsics,
     return TagTrack(times, w_c, cam_poses, wrist, obj, wv, ov)
 
 
+def check_frame_count(path: str | Path, read: int, reported: float) -> None:
+    """Compare the frames read from a video with the count its container reports
+    (``cv2.CAP_PROP_FRAME_COUNT``).
+
+    Raises ValueError for fewer frames than reported (a truncated or corrupt file); warns
+    (RuntimeWarning) when the container reports no count (0, negative or NaN: completeness cannot
+    be checked) or a count below the frames read (an estimate).
+    """
+    if not reported > 0:
+        warnings.warn(f"video {path}: the container reports no frame count ({reported!r}); read "
+                      f"{read} frames, cannot check that the video is complete", RuntimeWarning,
+                      stacklevel=2)
+    elif read < reported:
+        raise ValueError(f"video {path}: read {read} frames but its container reports "
+                         f"{reported:g}; the file is truncated or corrupt")
+    elif read > reported:
+        warnings.warn(f"video {path}: read {read} frames but its container reports only "
+                      f"{reported:g}", RuntimeWarning, stacklevel=2)
+
+
 def read_video(path: str | Path):
-    """Yield the frames of a video file or of a folder of images (sorted by name), BGR uint8."""
+    """Yield the frames of a video file or of a folder of images (sorted by name), BGR uint8.
+
+    A video file must give every frame its container reports (``check_frame_count``): after its
+    last frame a truncated file raises ValueError naming the file, frames read and expected.
+    """
     path = Path(path)
     if path.is_dir():
         files = sorted(p for p in path.iterdir()
@@ -637,11 +662,14 @@ def read_video(path: str | Path):
     if not cap.isOpened():
         raise ValueError(f"{path}: cv2.VideoCapture could not open it")
     try:
+        read = 0
         while True:
             ok, frame = cap.read()
             if not ok:
                 break
+            read += 1
             yield frame
+        check_frame_count(path, read, cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
 

@@ -23,14 +23,20 @@ module in the glove's hand frame: ``R_hand^T (p_bone - p_hand)`` after the optio
 
 Studio can lz4-compress the stream: a datagram that starts with the LZ4 frame magic is inflated
 with the ``lz4`` package where it is installed, and counted as ``compressed_unsupported`` (with
-one warning saying what to install) where it is not. Malformed packets (not JSON, missing bones,
-non-finite values) and out-of-order or repeated timestamps are skipped and counted; nothing a
-packet holds can stop the reader.
+one warning saying what to install) where it is not. Nothing a datagram holds can stop the
+reader (the port may be open to the network): a payload over ``MAX_PAYLOAD_BYTES`` (after
+inflating) or nested deeper than ``MAX_JSON_DEPTH`` is rejected before JSON parsing;
+numbers must be finite and within ``MAX_ABS_POSITION_M`` / ``MAX_ABS_TIMESTAMP_S``; malformed
+packets (not UTF-8 JSON, missing bones) and out-of-order or repeated timestamps are skipped.
+Every rejected datagram is counted under its reason in PacketStats.
 
 Recording file (``.jsonl``): a header line ``{"format": "dexjax-glove", "version": 1, ...}``,
 then one line per sample ``{"t": seconds, "kp": [[x, y, z] * 21], "hand_pos": [3],
-"hand_quat": [w, x, y, z]}``; lines are appended as they arrive, so a crash loses at most one line,
-and a truncated last line is skipped on load.
+"hand_quat": [w, x, y, z]}``; lines are appended as they arrive, so a crash loses at most one line.
+On load a malformed line (a truncated last line, a wrong shape, a non-finite value), a sample
+whose time is implausibly far from its neighbours' (``time_outliers``) and one out of time order
+are skipped, counted per reason and reported in one warning with their line numbers; the rest is
+kept.
 """
 
 from __future__ import annotations
@@ -38,11 +44,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import socket
 import time
 import warnings
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import ClassVar, Iterable, Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -52,6 +59,15 @@ SEGMENTS = ("Proximal", "Medial", "Distal", "Tip")
 BONES = ("Hand",) + tuple(f + s for f in FINGER_NAMES for s in SEGMENTS)  # 21, MANO order
 LZ4_FRAME_MAGIC = b"\x04\x22\x4d\x18"
 FORMAT = "dexjax-glove"
+MAX_PAYLOAD_BYTES = 1 << 20  # a Studio frame of several actors is tens of kB
+MAX_JSON_DEPTH = 32  # Rokoko v3 nests 7 levels (root, scene, actors, actor, body, bone, position)
+MAX_ABS_POSITION_M = 1e3  # studio positions, metres
+MAX_ABS_TIMESTAMP_S = 1e10  # scene timestamps, seconds (~300 years)
+MAX_TIME_JUMP_S = 1.0  # recording files: farthest a sample's time may be from its neighbours'
+# A JSON string (escapes included); an unterminated one runs to the end, so matching is linear.
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"?', re.DOTALL)
+_DEPTH_STEP = np.zeros(256, np.int64)  # byte -> change of nesting depth
+_DEPTH_STEP[[ord("["), ord("{")]], _DEPTH_STEP[[ord("]"), ord("}")]] = 1, -1
 
 try:  # optional: Studio's compressed stream
     import lz4.frame as _lz4frame
@@ -60,7 +76,16 @@ except ImportError:  # pragma: no cover - depends on the environment
 
 
 class PacketError(ValueError):
-    """A datagram that is not a usable Rokoko frame (the reason is the message)."""
+    """A datagram that is not a usable Rokoko frame.
+
+    Attributes:
+        reason: the PacketStats count it goes to (one of ``PacketStats.REASONS``); the message
+            says what was wrong.
+    """
+
+    def __init__(self, message: str, reason: str = "malformed"):
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +100,8 @@ class GloveConfig:
         axes: [3, 3] row-major change of axes applied to studio positions and rotations
             (p' = A p, R' = A R A^T). Identity keeps the studio frame.
         use_scene_timestamp: True times samples by ``scene.timestamp``; False by the receive time.
-        buffer_bytes: largest datagram accepted.
+        buffer_bytes: receive buffer of the socket, bytes (a longer datagram is cut and then
+            fails to parse).
     """
 
     host: str = "127.0.0.1"
@@ -120,46 +146,125 @@ class GloveSample:
 
 @dataclasses.dataclass
 class PacketStats:
-    """Counts of what the parser did with each datagram."""
+    """Counts of what the parser did with each datagram: every one received is either accepted
+    or counted under exactly one reason of ``REASONS``.
+
+    Reasons: ``oversized`` (payload over the byte limit), ``too_deep`` (nesting over the depth
+    limit), ``malformed`` (not UTF-8 JSON, wrong structure, a non-number), ``bad_number``
+    (non-finite or out of range), ``no_hand`` (no actor with the configured hand),
+    ``compressed_unsupported`` (lz4 without the lz4 package), ``out_of_order`` (timestamp not
+    after the last accepted one).
+    """
+
+    REASONS: ClassVar[tuple[str, ...]] = ("oversized", "too_deep", "malformed", "bad_number",
+                                          "no_hand", "compressed_unsupported", "out_of_order")
 
     received: int = 0
     accepted: int = 0
+    oversized: int = 0
+    too_deep: int = 0
     malformed: int = 0
-    out_of_order: int = 0
-    compressed_unsupported: int = 0
+    bad_number: int = 0
     no_hand: int = 0
+    compressed_unsupported: int = 0
+    out_of_order: int = 0
 
     @property
     def skipped(self) -> int:
         return self.received - self.accepted
 
+    def count(self, reason: str) -> None:
+        """Count one rejected datagram under ``reason`` (one of ``REASONS``)."""
+        setattr(self, reason, getattr(self, reason) + 1)
 
-def decode_datagram(data: bytes) -> dict:
-    """Bytes -> the packet's JSON object (inflating lz4 where possible). Raises PacketError."""
-    if data[:4] == LZ4_FRAME_MAGIC:
-        if _lz4frame is None:
-            raise PacketError("compressed")
-        try:
-            data = _lz4frame.decompress(data)
-        except Exception as e:  # lz4 raises RuntimeError on corrupt frames
-            raise PacketError(f"corrupt lz4 frame: {e}") from e
+    def rejected(self) -> dict[str, int]:
+        """Rejected datagrams per reason."""
+        return {r: getattr(self, r) for r in self.REASONS}
+
+
+def json_depth(data: bytes) -> int:
+    """Deepest nesting of ``[`` / ``{`` in UTF-8 JSON text ``data`` (brackets inside strings do
+    not count), found without parsing: linear time, no recursion. On text that is not valid JSON
+    it bounds the depth the parser reaches before it fails."""
+    step = _DEPTH_STEP[np.frombuffer(_JSON_STRING.sub(b'""', data), np.uint8)]
+    return int(np.cumsum(step).max(initial=0))
+
+
+def parse_json(data: bytes, max_bytes: int = MAX_PAYLOAD_BYTES, max_depth: int = MAX_JSON_DEPTH,
+               parse_int=float) -> object:
+    """UTF-8 JSON bytes -> a Python object, refusing what could exhaust the parser.
+
+    Size (``max_bytes``) and nesting depth (``max_depth``) are checked before parsing. Integers
+    go through ``parse_int``: float by default, so a huge one becomes inf (never an int too big
+    for a float). Raises PacketError (reasons ``oversized``, ``too_deep``, ``malformed``).
+    """
+    data = bytes(data)
+    if len(data) > max_bytes:
+        raise PacketError(f"payload of {len(data)} bytes; expected at most {max_bytes}",
+                          "oversized")
     try:
-        obj = json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise PacketError(f"not UTF-8: {e}") from e
+    depth = json_depth(data)
+    if depth > max_depth:
+        raise PacketError(f"JSON nested {depth} levels deep; expected at most {max_depth}",
+                          "too_deep")
+    try:
+        return json.loads(text, parse_int=parse_int)
+    except ValueError as e:  # json.JSONDecodeError is one
         raise PacketError(f"not JSON: {e}") from e
+
+
+def inflate_lz4(data: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> bytes:
+    """An lz4 frame -> its content, at most ``max_bytes`` of it (a small frame can inflate to
+    gigabytes). Raises PacketError (``compressed_unsupported`` without the lz4 package,
+    ``oversized``, ``malformed`` for a corrupt frame)."""
+    if _lz4frame is None:
+        raise PacketError("lz4-compressed and the lz4 package is not installed",
+                          "compressed_unsupported")
+    try:
+        out = _lz4frame.LZ4FrameDecompressor().decompress(data, max_length=max_bytes + 1)
+    except Exception as e:  # lz4 raises RuntimeError on corrupt frames
+        raise PacketError(f"corrupt lz4 frame: {e}") from e
+    if len(out) > max_bytes:
+        raise PacketError(f"lz4 frame inflates to more than {max_bytes} bytes", "oversized")
+    return out
+
+
+def decode_datagram(data: bytes, max_bytes: int = MAX_PAYLOAD_BYTES,
+                    max_depth: int = MAX_JSON_DEPTH) -> dict:
+    """Bytes -> the packet's JSON object (inflating lz4 where possible), within ``max_bytes``
+    (after inflating) and ``max_depth`` levels. Raises PacketError."""
+    if data[:4] == LZ4_FRAME_MAGIC:
+        data = inflate_lz4(data, max_bytes)
+    obj = parse_json(data, max_bytes, max_depth)
     if not isinstance(obj, dict):
-        raise PacketError("top level is not an object")
+        raise PacketError(f"top level is a {type(obj).__name__}; expected an object")
     return obj
 
 
-def _vec(node, keys: str, what: str) -> np.ndarray:
+def _number(v, what: str, bound: float) -> float:
+    """A JSON number -> float. Raises PacketError: ``malformed`` for a non-number (bools too),
+    ``bad_number`` unless finite and within +-``bound``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise PacketError(f"{what} is a {type(v).__name__}; expected a number")
     try:
-        v = np.array([float(node[k]) for k in keys])
-    except (KeyError, TypeError, ValueError) as e:
-        raise PacketError(f"{what}: missing or non-numeric field ({e})") from e
-    if not np.all(np.isfinite(v)):
-        raise PacketError(f"{what}: non-finite value")
-    return v
+        x = float(v)
+    except OverflowError:  # a Python int beyond float range
+        x = math.copysign(math.inf, v)
+    if not abs(x) <= bound:  # NaN fails too
+        raise PacketError(f"{what} is {x:.6g}; expected a finite number within +-{bound:g}",
+                          "bad_number")
+    return x
+
+
+def _vec(node: dict, keys: str, what: str, bound: float) -> np.ndarray:
+    """Fields ``keys`` of ``node`` -> [len(keys)] floats within +-``bound``. Raises PacketError."""
+    missing = [k for k in keys if k not in node]
+    if missing:
+        raise PacketError(f"{what}: missing field(s) {', '.join(missing)}")
+    return np.array([_number(node[k], f"{what}.{k}", bound) for k in keys])
 
 
 def packet_to_sample(packet: dict, cfg: GloveConfig, recv_time: float) -> GloveSample:
@@ -178,16 +283,16 @@ def packet_to_sample(packet: dict, cfg: GloveConfig, recv_time: float) -> GloveS
             body = actor["body"]
             break
     if body is None:
-        raise PacketError("no_hand")
+        raise PacketError(f"no actor with a {keys[0]} bone", "no_hand")
     pos = np.empty((21, 3))
     for i, k in enumerate(keys):
         node = body.get(k)
         if not isinstance(node, dict) or not isinstance(node.get("position"), dict):
             raise PacketError(f"bone {k} missing")
-        pos[i] = _vec(node["position"], "xyz", k)
+        pos[i] = _vec(node["position"], "xyz", f"{k}.position", MAX_ABS_POSITION_M)
     if not isinstance(body[keys[0]].get("rotation"), dict):
         raise PacketError(f"bone {keys[0]} has no rotation")
-    xyzw = _vec(body[keys[0]]["rotation"], "xyzw", keys[0] + ".rotation")
+    xyzw = _vec(body[keys[0]]["rotation"], "xyzw", keys[0] + ".rotation", 1.5)
     norm = np.linalg.norm(xyzw)
     if not 0.5 < norm < 1.5:
         raise PacketError(f"{keys[0]}.rotation has norm {norm:.3g}; expected a unit quaternion")
@@ -196,12 +301,7 @@ def packet_to_sample(packet: dict, cfg: GloveConfig, recv_time: float) -> GloveS
     pos = pos @ a.T
     t = recv_time
     if cfg.use_scene_timestamp and "timestamp" in scene:
-        try:
-            t = float(scene["timestamp"])
-        except (TypeError, ValueError) as e:
-            raise PacketError(f"scene.timestamp is not a number: {e}") from e
-        if not math.isfinite(t):
-            raise PacketError("scene.timestamp is not finite")
+        t = _number(scene["timestamp"], "scene.timestamp", MAX_ABS_TIMESTAMP_S)
     kp = (pos - pos[0]) @ rot  # rows: R^T (p - p_hand)
     quat = Rotation.from_matrix(rot).as_quat(scalar_first=True)
     return GloveSample(t, kp, pos[0], quat)
@@ -223,20 +323,15 @@ class GloveParser:
         try:
             sample = packet_to_sample(decode_datagram(data), self.cfg, recv_time)
         except PacketError as e:
-            if str(e) == "compressed":
-                self.stats.compressed_unsupported += 1
-                if not self._warned:
-                    warnings.warn("Rokoko packets are lz4-compressed but the 'lz4' package is not "
-                                  "installed: `pip install lz4`, or switch compression off in "
-                                  "Studio Live's custom target", RuntimeWarning, stacklevel=2)
-                    self._warned = True
-            elif str(e) == "no_hand":
-                self.stats.no_hand += 1
-            else:
-                self.stats.malformed += 1
+            self.stats.count(e.reason)
+            if e.reason == "compressed_unsupported" and not self._warned:
+                warnings.warn("Rokoko packets are lz4-compressed but the 'lz4' package is not "
+                              "installed: `pip install lz4`, or switch compression off in "
+                              "Studio Live's custom target", RuntimeWarning, stacklevel=2)
+                self._warned = True
             return None
         if sample.t <= self._last_t:
-            self.stats.out_of_order += 1
+            self.stats.count("out_of_order")
             return None
         self._last_t = sample.t
         self.stats.accepted += 1
@@ -399,35 +494,121 @@ def save_recording(path: str | Path, rec: GloveRecording) -> Path:
     return Path(path)
 
 
-def load_recording(path: str | Path) -> GloveRecording:
-    """Read a .jsonl recording. Lines that do not parse (a truncated tail) are skipped and counted
-    in ``meta['skipped_lines']``; samples out of time order are dropped likewise."""
+_LINE_ARRAYS = {"kp": (21, 3), "hand_pos": (3,), "hand_quat": (4,)}
+
+
+def sample_from_line(line: bytes) -> GloveSample:
+    """One sample line of a recording -> GloveSample. Raises ValueError (PacketError for text
+    that is not bounded JSON) naming the field that is missing, mis-shaped or not finite."""
+    d = parse_json(line)
+    if not isinstance(d, dict):
+        raise ValueError(f"a JSON {type(d).__name__}; expected an object")
+    missing = [k for k in ("t", *_LINE_ARRAYS) if k not in d]
+    if missing:
+        raise ValueError(f"missing field(s) {', '.join(missing)}")
+    t = d["t"]
+    if not isinstance(t, float) or not math.isfinite(t):
+        raise ValueError(f"t is {t!r}; expected a finite number of seconds")
+    arrays = {}
+    for key, shape in _LINE_ARRAYS.items():
+        try:
+            a = np.asarray(d[key], float)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{key} is not an array of numbers ({e})") from e
+        if a.shape != shape:
+            raise ValueError(f"{key} has shape {list(a.shape)}; expected {list(shape)}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"{key} has non-finite values")
+        arrays[key] = a
+    return GloveSample(t, arrays["kp"], arrays["hand_pos"], arrays["hand_quat"])
+
+
+def time_outliers(t: np.ndarray, max_jump_s: float = MAX_TIME_JUMP_S,
+                  half_window: int = 5) -> np.ndarray:
+    """[S] bool: samples whose time is more than ``max_jump_s`` from the median time of the
+    ``2 * half_window + 1`` samples around them (a window shifted inside at the ends).
+
+    Times in file order, seconds. A sorted stream is never flagged inside (the median of a
+    centred window of sorted times is the sample's own), however long its gaps; a corrupt time
+    (up to ``half_window`` in a row) is flagged without moving its neighbours' medians by more
+    than ``half_window`` samples. Only a gap over ~``max_jump_s`` within ``half_window`` samples
+    of either end can flag genuine samples there.
+    """
+    n = t.shape[0]
+    if n == 0:
+        return np.zeros(0, bool)
+    w = min(2 * half_window + 1, n if n % 2 else n - 1)  # odd: a median that is a sample
+    start = np.clip(np.arange(n) - w // 2, 0, n - w)
+    med = np.median(t[start[:, None] + np.arange(w)], axis=1)
+    return np.abs(t - med) > max_jump_s
+
+
+def increasing(t: np.ndarray) -> np.ndarray:
+    """[S] bool: samples later than every sample before them (the others are out of order or
+    repeated). Times in seconds."""
+    before = np.maximum.accumulate(np.concatenate([[-np.inf], t]))[:-1]
+    return t > before
+
+
+def _skip_report(path: Path, n_lines: int, counts: dict[str, int],
+                 reasons: dict[int, tuple[str, str]], shown: int = 10) -> str:
+    """The warning for skipped lines: counts per reason and the first ``shown`` lines."""
+    head = ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+    lines = "; ".join(f"line {i}: {why}" for i, (_, why) in sorted(reasons.items())[:shown])
+    more = f"; and {len(reasons) - shown} more" if len(reasons) > shown else ""
+    return (f"glove recording {path}: skipped {len(reasons)} of {n_lines} sample lines ({head}): "
+            f"{lines}{more}")
+
+
+def load_recording(path: str | Path, max_jump_s: float = MAX_TIME_JUMP_S) -> GloveRecording:
+    """Read a .jsonl recording, keeping every good sample.
+
+    Skipped, each counted and listed (with its line number) in one RuntimeWarning: a
+    ``malformed`` line (not JSON, e.g. a truncated last line; a missing, mis-shaped or
+    non-finite field), a ``time_jump`` (its time more than ``max_jump_s`` seconds from its
+    neighbours', ``time_outliers``), an ``out_of_order`` one (not later than an earlier sample).
+    Blank lines are ignored. ``meta['skipped']`` holds the counts per reason and
+    ``meta['skipped_lines']`` their sum.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"glove recording {path} does not exist")
-    lines = path.read_text().splitlines()
+    lines = path.read_bytes().splitlines()
     try:
-        header = json.loads(lines[0]) if lines else {}
-    except json.JSONDecodeError:
+        header = parse_json(lines[0], parse_int=int) if lines else {}
+    except PacketError:
         header = {}
-    if header.get("format") != FORMAT:
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise ValueError(f"{path}: first line is not a '{FORMAT}' header; not a glove recording")
-    samples, skipped, last = [], 0, -math.inf
-    for line in lines[1:]:
-        try:
-            d = json.loads(line)
-            s = GloveSample(float(d["t"]), np.asarray(d["kp"], float),
-                            np.asarray(d["hand_pos"], float), np.asarray(d["hand_quat"], float))
-            if s.keypoints.shape != (21, 3) or s.t <= last or not np.isfinite(s.keypoints).all():
-                raise ValueError("bad sample")
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            skipped += 1
+    samples, numbers, reasons = [], [], {}  # reasons: line number -> (reason, message)
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
             continue
-        last = s.t
-        samples.append(s)
-    if not samples:
-        raise ValueError(f"{path}: no valid samples")
-    return GloveRecording.from_samples(samples, {**header, "skipped_lines": skipped})
+        try:
+            samples.append(sample_from_line(line))
+            numbers.append(number)
+        except ValueError as e:
+            reasons[number] = ("malformed", str(e))
+    t = np.array([s.t for s in samples])
+    jump = time_outliers(t, max_jump_s)
+    for i in np.flatnonzero(jump):
+        reasons[numbers[i]] = ("time_jump", f"t = {t[i]:.6g} s is more than {max_jump_s:g} s "
+                                            "from the median time of its neighbours")
+    order = np.zeros(t.shape, bool)
+    order[~jump] = increasing(t[~jump])
+    for i in np.flatnonzero(~jump & ~order):
+        reasons[numbers[i]] = ("out_of_order", f"t = {t[i]:.6g} s is not after the samples "
+                                               "before it")
+    kept = [s for s, ok in zip(samples, order) if ok]
+    counts = {r: sum(1 for reason, _ in reasons.values() if reason == r)
+              for r in ("malformed", "time_jump", "out_of_order")}
+    report = _skip_report(path, len(lines) - 1, counts, reasons) if reasons else ""
+    if not kept:
+        raise ValueError(f"{path}: no valid samples. {report}")
+    if reasons:
+        warnings.warn(report, RuntimeWarning, stacklevel=2)
+    return GloveRecording.from_samples(kept, {**header, "skipped": counts,
+                                              "skipped_lines": len(reasons)})
 
 
 def record_udp(path: str | Path, cfg: GloveConfig = GloveConfig(), duration_s: float = 60.0,
