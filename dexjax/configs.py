@@ -1,15 +1,17 @@
 """Config helpers shared by every component: JSON round trips of frozen dataclasses, and CLI flags
-built from a dataclass's fields (so the CLI never keeps a second list of options)."""
+built from a dataclass's fields, their help from its docstring (so the CLI never keeps a second
+list of options or of their meanings)."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import re
 import types
 import typing
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Mapping, Sequence, TypeVar
 
 T = TypeVar("T")
 
@@ -56,35 +58,116 @@ def _coerce(tp, value):
 
 
 def save_json(cfg: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_dict(cfg), indent=2) + "\n")
-    return path
+    """Write ``cfg`` (a dataclass) as JSON, atomically (dexjax.results.atomic_write_text)."""
+    from dexjax.results import atomic_write_text  # it imports this module
+
+    return atomic_write_text(path, json.dumps(to_dict(cfg), indent=2) + "\n")
 
 
 def load_json(cls: type[T], path: str | Path) -> T:
     return from_dict(cls, json.loads(Path(path).read_text()))
 
 
-def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    """Add one ``--<prefix><field>`` flag per scalar or tuple field of ``cls`` (default: the
-    dataclass default, so an unset flag changes nothing)."""
+class UsageError(ValueError):
+    """A bad command line (a flag's value, a missing or contradictory input): the CLI prints its
+    message as one line and exits with code 2."""
+
+
+def attribute_docs(cls: type) -> dict[str, str]:
+    """Field name -> its entry in the "Attributes:" section of dataclass ``cls``'s docstring, on
+    one line. Entries are ``name: text`` lines (continuation lines indented deeper); ``a, b: text``
+    documents several fields, and ``a: text; b: text`` two in one entry. Undocumented fields are
+    absent."""
+    lines = (cls.__doc__ or "").expandtabs().splitlines()
+    start = next((i + 1 for i, line in enumerate(lines) if line.strip() == "Attributes:"),
+                 len(lines))
+    entries: list[list[str]] = []
+    indent = None
+    for line in lines[start:]:
+        if not line.strip():
+            continue
+        depth = len(line) - len(line.lstrip())
+        indent = depth if indent is None else indent
+        if depth < indent:
+            break
+        if depth == indent:
+            entries.append([])
+        entries[-1].append(line.strip())
+    fields = {f.name for f in dataclasses.fields(cls)}
+    docs: dict[str, str] = {}
+    for entry in entries:
+        text = " ".join(entry)
+        heads = [m for m in _ENTRY_HEAD.finditer(text) if set(_names(m.group(1))) <= fields]
+        for m, end in zip(heads, [h.start() for h in heads[1:]] + [len(text)]):
+            docs.update(dict.fromkeys(_names(m.group(1)), text[m.end():end].strip()))
+    return docs
+
+
+_ENTRY_HEAD = re.compile(r"(?:^|;\s+)(\w+(?:,\s*\w+)*):\s+")
+"""The start of an entry (or of a second one after ``;``): ``name:`` or ``a, b:``."""
+
+
+def _names(group: str) -> list[str]:
+    return [n.strip() for n in group.split(",")]
+
+
+def add_dataclass_args(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type,
+    prefix: str = "",
+    base: Any = None,
+    choices: Mapping[tuple[type, str], Sequence[str]] | None = None,
+) -> None:
+    """Add one ``--<prefix><field>`` flag per scalar or tuple field of ``cls``; nested dataclasses
+    add ``--<prefix><field>.<subfield>``. An unset flag is None, so it changes nothing
+    (``dataclass_from_args``).
+
+    Each flag's help is the field's entry in the docstring (``attribute_docs``) and its default:
+    the value in ``base`` (an instance of ``cls``; default: the fields' defaults). ``choices``
+    maps (dataclass, field name) to the values a field accepts: its flag lists and checks them.
+    """
     hints = typing.get_type_hints(cls)
+    docs = attribute_docs(cls)
+    choices = choices or {}
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         flag = "--" + (prefix + f.name).replace("_", "-")
         dest = (prefix + f.name)
+        default = _field_default(f) if base is None else getattr(base, f.name)
         if dataclasses.is_dataclass(tp):
-            add_dataclass_args(parser, tp, prefix=f"{prefix}{f.name}.")
+            nested = None if default is dataclasses.MISSING else default
+            add_dataclass_args(parser, tp, f"{prefix}{f.name}.", nested, choices)
             continue
+        text = " ".join(filter(None, [docs.get(f.name, ""), _default_text(default)]))
+        kwargs = dict(dest=dest, default=None, help=text.replace("%", "%%"))
         origin = typing.get_origin(tp)
         if tp is bool:
-            parser.add_argument(flag, dest=dest, type=_parse_bool, default=None, metavar="BOOL")
+            parser.add_argument(flag, type=_parse_bool, metavar="BOOL", **kwargs)
         elif origin is tuple:
             args = [a for a in typing.get_args(tp) if a is not Ellipsis]
-            parser.add_argument(flag, dest=dest, type=args[0] if args else str, nargs="+", default=None)
+            parser.add_argument(flag, type=args[0] if args else str, nargs="+", **kwargs)
         elif tp in (int, float, str):
-            parser.add_argument(flag, dest=dest, type=tp, default=None)
+            parser.add_argument(flag, type=tp, choices=choices.get((cls, f.name)), **kwargs)
+
+
+def _field_default(f: dataclasses.Field) -> Any:
+    """A field's default value, or dataclasses.MISSING when it has none."""
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
+def _default_text(value: Any) -> str:
+    """The help's note of a flag's default, ``value`` written as it is typed ("" without one)."""
+    if value is dataclasses.MISSING:
+        return ""
+    if isinstance(value, bool):
+        shown = str(value).lower()
+    elif isinstance(value, tuple):
+        shown = " ".join(map(str, value)) or "()"
+    else:
+        shown = str(value) if value != "" else '""'
+    return f"(default: {shown})"
 
 
 def _parse_bool(s: str) -> bool:
@@ -96,7 +179,8 @@ def _parse_bool(s: str) -> bool:
 
 
 def dataclass_from_args(base: T, args: argparse.Namespace, prefix: str = "") -> T:
-    """``base`` with every flag added by ``add_dataclass_args`` that the user set replaced."""
+    """``base`` with every flag added by ``add_dataclass_args`` that the user set replaced. A value
+    the config refuses (its ValueError) raises UsageError with the config's message."""
     changes = {}
     hints = typing.get_type_hints(type(base))
     for f in dataclasses.fields(base):
@@ -107,4 +191,7 @@ def dataclass_from_args(base: T, args: argparse.Namespace, prefix: str = "") -> 
         given = getattr(args, prefix + f.name, None)
         if given is not None:
             changes[f.name] = tuple(given) if isinstance(given, list) else given
-    return dataclasses.replace(base, **changes)
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as e:  # the config refused a flag's value
+        raise UsageError(str(e)) from e

@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from dexjax.configs import to_dict
+from dexjax.configs import save_json, to_dict
 from dexjax.data.generator import GeneratorConfig
 from dexjax.data.prior import PriorBuildConfig, build_prior
 from dexjax.data.workspace import WorkspaceConfig
@@ -36,6 +36,9 @@ from dexjax.train.vae import TrainConfig, train_vae, vae_finished
 
 SCALES = ("tiny", "default", "paper")
 HEADS = ("latent", "direct")
+TASK_FILE = "task.json"
+"""Beside a trained policy's config.json: the task (EnvConfig: the demos' goal, start pose and
+episode length) it was trained for, which `dexjax evaluate` runs by default."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,6 +237,7 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
             evaluator = EpochEvaluator(prep.env_cfg, {
                 f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=cfg.seed)
                 for n in cfg.noise_levels}, head=head)
+        save_json(prep.env_cfg, out / f"policy_{head}" / TASK_FILE)
         fit = train_policy(tcfg, prep.demos, prep.vae_dir, out_dir=out / f"policy_{head}",
                            eval_fn=evaluator, log=log)
         if evaluator is not None:  # one row per episode and epoch, for the epoch curves
@@ -323,6 +327,7 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seed: i
     if epochs in evaluator.evaluated_epochs() and _recorded_config(out) == _as_json(tcfg):
         log(f"{out}: trained and evaluated to epoch {epochs} already (its episodes.jsonl)")
         return evaluator.rows
+    save_json(prep.env_cfg, out / TASK_FILE)
     fit = train_policy(tcfg, prep.demos if demos is None else demos, prep.vae_dir, out_dir=out,
                        eval_fn=evaluator, log=log)
     if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated

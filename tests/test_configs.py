@@ -5,7 +5,14 @@ import dataclasses
 
 import pytest
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args, from_dict, to_dict
+from dexjax.configs import (
+    UsageError,
+    add_dataclass_args,
+    attribute_docs,
+    dataclass_from_args,
+    from_dict,
+    to_dict,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,3 +50,83 @@ def test_cli_flags_override_only_what_is_given():
     assert cfg == Outer(name="kept", flag=True, inner=Inner(size=7), levels=(0.0, 2.0))
     with pytest.raises(SystemExit):
         p.parse_args(["--flag", "maybe"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Documented:
+    """Settings with every form of docstring entry.
+
+    Attributes:
+        rate: a share of 50%
+            (a continuation line).
+        low, high: the range's ends.
+        mode: how; count: how many.
+        unknown: an entry of no field (ignored).
+
+    Note:
+        not an entry: of anything.
+    """
+
+    rate: float = 0.5
+    low: int = 1
+    high: int = 2
+    mode: str = "a"
+    count: int = 3
+    bare: tuple[float, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class Bare:
+    """Attributes:
+    size: entries at the indent of the header line (the docstring's first line).
+    """
+
+    size: int = 1
+
+
+def test_attribute_docs_reads_the_entries_of_the_fields():
+    assert attribute_docs(Documented) == {"rate": "a share of 50% (a continuation line).",
+                                          "low": "the range's ends.", "high": "the range's ends.",
+                                          "mode": "how", "count": "how many."}
+    assert attribute_docs(Bare) == {"size": "entries at the indent of the header line (the "
+                                            "docstring's first line)."}
+    assert attribute_docs(Inner) == {}  # no docstring of its own
+
+
+def flag_help(parser, flag):
+    return next(a.help for a in parser._actions if flag in a.option_strings)
+
+
+def test_flags_show_their_help_default_and_choices():
+    p = argparse.ArgumentParser()
+    add_dataclass_args(p, Documented, base=Documented(high=7),
+                       choices={(Documented, "mode"): ("a", "b")})
+    assert flag_help(p, "--rate") == "a share of 50%% (a continuation line). (default: 0.5)"
+    assert flag_help(p, "--high") == "the range's ends. (default: 7)"  # base's value
+    assert flag_help(p, "--bare") == "(default: ())"
+    text = " ".join(p.format_help().split())
+    assert "--rate RATE a share of 50% (a continuation line). (default: 0.5)" in text
+    assert "--mode {a,b} how (default: a)" in text
+    with pytest.raises(SystemExit):
+        p.parse_args(["--mode", "c"])
+    p = argparse.ArgumentParser()
+    add_dataclass_args(p, Outer)
+    assert flag_help(p, "--flag") == "(default: false)"
+    assert flag_help(p, "--inner.ranges") == "(default: 0.1 0.2)"
+    assert flag_help(p, "--name") == "(default: x)"
+
+
+@dataclasses.dataclass(frozen=True)
+class Checked:
+    size: int = 1
+
+    def __post_init__(self):
+        if self.size < 1:
+            raise ValueError(f"Checked.size is {self.size}; expected >= 1")
+
+
+def test_a_refused_flag_value_is_a_usage_error():
+    p = argparse.ArgumentParser()
+    add_dataclass_args(p, Checked)
+    with pytest.raises(UsageError, match="Checked.size is 0; expected >= 1"):
+        dataclass_from_args(Checked(), p.parse_args(["--size", "0"]))

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, existing_path, output_folder
+from dexjax.configs import dataclass_from_args
 
 
 def register(subparsers) -> None:
@@ -14,11 +15,11 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("demos", help="make or show the task demonstrations")
     sub = p.add_subparsers(dest="demos_command", required=True)
     make = sub.add_parser("make", help="simulate, retarget, preprocess and validate demos")
-    make.add_argument("--out", required=True, type=Path, help="output folder")
-    add_dataclass_args(make, DemosConfig)
+    make.add_argument("--out", required=True, type=output_folder, help="output folder")
+    add_config_flags(make, DemosConfig)
     make.set_defaults(func=_make)
     show = sub.add_parser("show", help="print a dataset's table; --plot writes the figure")
-    show.add_argument("dir", type=Path)
+    show.add_argument("dir", type=existing_path, help="a demos folder (`dexjax demos make`)")
     show.add_argument("--plot", nargs="?", const="", default=None, metavar="PNG",
                       help="write the raw vs processed figure (default <dir>/demos.png)")
     show.set_defaults(func=_show)
@@ -54,6 +55,6 @@ def _show(args: argparse.Namespace) -> int:
     index = read_index(args.dir)
     _print_table(index)
     if args.plot is not None:
-        path = Path(args.plot) if args.plot else args.dir / "demos.png"
+        path = Path(args.plot) if args.plot else Path(args.dir) / "demos.png"
         print(f"figure: {plot_demos(args.dir, path)}")
     return 0

@@ -1,17 +1,24 @@
 """`dexjax evaluate`: closed-loop episodes of a trained policy (Algorithm 1) on MJX or C MuJoCo.
 
-    dexjax evaluate --policy CKPT --episodes 256 --noise 1.0 --backend mjx --out DIR
+    dexjax evaluate --policy results/quickstart/policy_latent --episodes 256 --noise 1.0 \\
+        --backend mjx --out DIR
 
-writes DIR/config.json, DIR/tables/episodes.csv (one row per episode), DIR/tables/aggregate.csv
-(means with 95% bootstrap intervals; NaN episodes counted apart) and prints the aggregate. The
-flags of EvalConfig and EnvConfig (as --env.<field>) are built from the dataclasses.
+runs the task the policy was trained for (the task.json saved beside its config.json: the demos'
+goal, start pose and episode length; ``--demos DIR``: that dataset's task instead), writes
+DIR/config.json (the configs used), DIR/tables/episodes.csv (one row per episode),
+DIR/tables/aggregate.csv (means with 95% bootstrap intervals; NaN episodes counted apart) and
+prints the aggregate. The flags of EvalConfig and EnvConfig (as --env.<field>) are built from the
+dataclasses; --noise and --env.noise-scale are one setting.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+from pathlib import Path
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, existing_path, output_folder
+from dexjax.configs import UsageError, dataclass_from_args
 
 
 def register(subparsers) -> None:
@@ -22,30 +29,36 @@ def register(subparsers) -> None:
         "evaluate",
         help="closed-loop evaluation of a trained policy",
         description=__doc__.split("\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--policy", required=True, help="policy checkpoint or results folder")
-    p.add_argument("--out", default=None, help="results folder to write (default: none)")
-    p.add_argument(
-        "--demos",
-        default=None,
-        help="demos folder: the task's goal and start pose come from its index",
-    )
+    p.add_argument("--policy", required=True, type=existing_path,
+                   help="a policy's results folder (its checkpoints/ and task.json) or its "
+                        "checkpoint folder")
+    p.add_argument("--out", default=None, type=output_folder,
+                   help="results folder to write (default: none)")
+    p.add_argument("--demos", default=None, type=existing_path,
+                   help="demos folder: evaluate its task (goal and start pose from its index) "
+                        "(default: the task saved with the policy)")
     p.add_argument("--name", default=None, help="config column of the rows (default: the head)")
-    add_dataclass_args(p, EvalConfig)
-    add_dataclass_args(p, EnvConfig, prefix="env.")
+    add_config_flags(p, EvalConfig)
+    task = p.add_argument_group(
+        "task", "A flag changes one value of the task (saved with the policy, or --demos's), "
+        "whose goal, start pose and episode length replace the scene's defaults shown here. "
+        "--env.noise-scale is --noise: give one.")
+    add_config_flags(task, EnvConfig, prefix="env.")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    from dexjax.evaluate.backends import EvalConfig, env_config_for, run_evaluation
+    from dexjax.evaluate.backends import EvalConfig, run_evaluation
     from dexjax.evaluate.metrics import format_table
-    from dexjax.sim.task import EnvConfig
     from dexjax.train.policy import load_policy
 
-    policy = load_policy(args.policy)
+    noise = one_noise(args.noise, getattr(args, "env.noise_scale"), EvalConfig().noise)
     eval_cfg = dataclass_from_args(EvalConfig(), args)
-    env_cfg = dataclass_from_args(env_config_for(args.demos, EnvConfig()), args, prefix="env.")
+    policy = load_policy(args.policy)
+    env_cfg = dataclass_from_args(task_for(args.policy, args.demos), args, prefix="env.")
+    eval_cfg = dataclasses.replace(eval_cfg, noise=noise)  # config.json records the noise used
+    env_cfg = dataclasses.replace(env_cfg, noise_scale=noise)
     _, agg = run_evaluation(
         policy, env_cfg, eval_cfg, args.out, config=args.name or policy.cfg.policy.head
     )
@@ -67,3 +80,40 @@ def main(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def one_noise(noise: float | None, noise_scale: float | None, default: float) -> float:
+    """The observation-noise factor of an evaluation: --noise or --env.noise-scale (the same
+    setting; None = not given), ``default`` when neither is given. UsageError naming both when
+    they disagree."""
+    if noise is not None and noise_scale is not None and noise != noise_scale:
+        raise UsageError(f"--noise {noise:g} and --env.noise-scale {noise_scale:g} disagree; both "
+                         "set the observation-noise factor: give one")
+    return next((v for v in (noise, noise_scale) if v is not None), default)
+
+
+def task_for(policy: str, demos: str | None):
+    """The task (EnvConfig) to evaluate a policy on: that of the ``demos`` folder's index when
+    given, else the one saved when the policy was trained (``saved_task``)."""
+    from dexjax.configs import load_json
+    from dexjax.evaluate.backends import env_config_for
+    from dexjax.pipeline import TASK_FILE
+    from dexjax.sim.task import EnvConfig
+
+    if demos is not None:
+        return env_config_for(demos)
+    path = saved_task(Path(policy))
+    if path is None:
+        raise UsageError(f"--policy {policy}: no {TASK_FILE} there (the task is saved beside "
+                         "config.json when a policy is trained); pass --demos DIR, the demos it "
+                         "was trained on (a quickstart's: its demos/ folder)")
+    return load_json(EnvConfig, path)
+
+
+def saved_task(policy: Path) -> Path | None:
+    """The task file of a policy's results folder: ``policy`` itself, or its parent when
+    ``policy`` is the checkpoint folder inside it; None when there is none."""
+    from dexjax.pipeline import TASK_FILE
+
+    folders = [policy] if (policy / "checkpoints").is_dir() else [policy, policy.parent]
+    return next((f / TASK_FILE for f in folders if (f / TASK_FILE).is_file()), None)

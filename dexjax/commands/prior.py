@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, existing_path, output_folder
+from dexjax.configs import dataclass_from_args
 
 
 def register(subparsers) -> None:
@@ -14,17 +14,16 @@ def register(subparsers) -> None:
 
     parser = subparsers.add_parser("prior", help="build or inspect the motion prior")
     sub = parser.add_subparsers(dest="prior_command", required=True)
-    build = sub.add_parser("build", help="sources -> 30 fps -> retarget -> prior.npz + prior.json",
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    build.add_argument("--out", required=True, help="output folder")
-    build.add_argument("--demos", default="", metavar="DIR",
+    build = sub.add_parser("build", help="sources -> 30 fps -> retarget -> prior.npz + prior.json")
+    build.add_argument("--out", required=True, type=output_folder, help="output folder")
+    build.add_argument("--demos", default="", metavar="DIR", type=existing_path,
                        help="a demos folder (`dexjax demos make`): prior.json's coverage then "
                             "also holds the nearest-prior-frame distances of its passed demos' "
-                            "frames (16 hand joints, rad)")
-    add_dataclass_args(build, PriorBuildConfig)
+                            "frames (16 hand joints, rad) (default: none)")
+    add_config_flags(build, PriorBuildConfig)
     build.set_defaults(func=_build)
     show = sub.add_parser("show", help="print the report of a built prior")
-    show.add_argument("dir")
+    show.add_argument("dir", type=existing_path, help="a prior folder (`dexjax prior build`)")
     show.set_defaults(func=_show)
 
 

@@ -7,7 +7,8 @@ import dataclasses
 import time
 from pathlib import Path
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, output_folder
+from dexjax.configs import dataclass_from_args
 
 # The real 621-frame sequence beside a development checkout (../shared/data); absent elsewhere.
 REAL_SEQUENCE = (Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -15,12 +16,14 @@ REAL_SEQUENCE = (Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from dexjax.pipeline import QuickstartConfig
+    from dexjax.pipeline import QuickstartConfig, quickstart_config
 
     p = sub.add_parser("quickstart", help="run the whole pipeline on the built-in defaults",
-                       description=__doc__)
-    p.add_argument("--out", default="results/quickstart", help="results folder (resumes)")
-    add_dataclass_args(p, QuickstartConfig)
+                       description=__doc__ + " The defaults shown are those of --scale default; "
+                       "--scale sets every size from its preset, and a flag changes one value.")
+    p.add_argument("--out", default="results/quickstart", type=output_folder,
+                   help="results folder (resumes) (default: results/quickstart)")
+    add_config_flags(p, QuickstartConfig, base=quickstart_config("default"))
     p.set_defaults(func=run)
 
 

@@ -11,7 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, existing_path, output_file, output_folder
+from dexjax.configs import UsageError, dataclass_from_args
 
 
 def register(subparsers) -> None:
@@ -20,19 +21,25 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("record", help="recorded video + glove stream -> HandMotion file",
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--video", help="video file or folder of images with the tags")
-    p.add_argument("--glove", help="glove recording (.jsonl from --listen-glove)")
-    p.add_argument("--camera", help="camera calibration (OpenCV YAML/XML or JSON)")
-    p.add_argument("--tags", help="tag layout JSON (TagLayout); default: the built-in layout")
+    p.add_argument("--video", type=existing_path,
+                   help="video file or folder of images with the tags")
+    p.add_argument("--glove", type=existing_path,
+                   help="glove recording (.jsonl from --listen-glove)")
+    p.add_argument("--camera", type=existing_path,
+                   help="camera calibration (OpenCV YAML/XML or JSON)")
+    p.add_argument("--tags", type=existing_path,
+                   help="tag layout JSON (TagLayout); default: the built-in layout")
     p.add_argument("--video-fps", type=float, default=None, help="override the video's fps")
-    p.add_argument("--out", help="output HandMotion .npz")
-    p.add_argument("--listen-glove", metavar="JSONL", help="record the Rokoko UDP stream to JSONL")
+    p.add_argument("--out", type=output_file, help="output HandMotion .npz")
+    p.add_argument("--listen-glove", metavar="JSONL", type=output_file,
+                   help="record the Rokoko UDP stream to JSONL")
     p.add_argument("--port", type=int, default=14043, help="UDP port for --listen-glove")
     p.add_argument("--host", default="127.0.0.1", help="address to bind for --listen-glove")
     p.add_argument("--seconds", type=float, default=60.0, help="duration of --listen-glove")
-    p.add_argument("--make-synthetic", metavar="DIR", help="write a synthetic recording to DIR")
+    p.add_argument("--make-synthetic", metavar="DIR", type=output_folder,
+                   help="write a synthetic recording to DIR")
     p.add_argument("--frames", type=int, default=100, help="frames of --make-synthetic")
-    add_dataclass_args(p, RecordConfig)
+    add_config_flags(p, RecordConfig)
     p.set_defaults(func=_run)
 
 
@@ -43,8 +50,8 @@ def _run(args) -> int:
         return _listen(args)
     missing = [f"--{k}" for k in ("video", "camera", "out") if not getattr(args, k)]
     if missing:
-        raise SystemExit(f"dexjax record: {', '.join(missing)} required (or --listen-glove / "
-                         "--make-synthetic)")
+        raise UsageError(f"{', '.join(missing)} required (or --listen-glove / --make-synthetic; "
+                         "see `dexjax record --help`)")
     from dexjax.acquisition import apriltag as at
     from dexjax.acquisition.record import RecordConfig, record
     from dexjax.data.containers import save

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, output_file
+from dexjax.configs import dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,8 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(its start pose) or a .npy of a 25-D action / [T, 25] actions. Offscreen: MUJOCO_GL=egl "
         "on a GPU machine, osmesa (libosmesa6) on a CPU machine; chosen here when unset.",
     )
-    p.add_argument("--out", default="render.png", help="PNG file to write")
-    add_dataclass_args(p, RenderConfig)
+    p.add_argument("--out", default="render.png", type=output_file,
+                   help="PNG file to write (default: render.png)")
+    add_config_flags(p, RenderConfig)
     p.set_defaults(func=run)
 
 

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args
+from dexjax.commands import add_config_flags, output_file, output_folder
+from dexjax.configs import dataclass_from_args
 from dexjax.data.containers import HandMotion, Trajectory, load, save
 from dexjax.retarget.config import RetargetConfig
 
@@ -37,7 +38,8 @@ def register(subparsers) -> None:
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("keypoints", nargs="+", help=".npy [T,21,3] / HandMotion .npz / folders")
-    p.add_argument("--out", required=True, help="output .npz (or a folder: one file per input)")
+    p.add_argument("--out", required=True, type=output_path,
+                   help="output .npz (or a folder: one file per input)")
     p.add_argument(
         "--frame",
         choices=("wrist", "world"),
@@ -46,9 +48,15 @@ def register(subparsers) -> None:
     )
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of .npy inputs")
     p.add_argument("--chunk", type=int, default=64, help="sequences per compiled batch")
-    p.add_argument("--plot", default=None, help="optional PNG strip of the first input")
-    add_dataclass_args(p, RetargetConfig, prefix="cfg.")
+    p.add_argument("--plot", default=None, type=output_file,
+                   help="optional PNG strip of the first input")
+    add_config_flags(p, RetargetConfig, prefix="cfg.")
     p.set_defaults(func=run)
+
+
+def output_path(text: str) -> str:
+    """argparse type of --out: a .npz file, or else a folder (the module docstring's layout)."""
+    return output_file(text) if Path(text).suffix == ".npz" else output_folder(text)
 
 
 def _expand(paths: list[str]) -> list[Path]:

@@ -8,7 +8,8 @@ import argparse
 import json
 from pathlib import Path
 
-from dexjax.configs import add_dataclass_args, dataclass_from_args, from_dict
+from dexjax.commands import add_config_flags, existing_path, output_file, output_folder
+from dexjax.configs import UsageError, dataclass_from_args, from_dict
 
 
 def register(subparsers) -> None:
@@ -19,16 +20,21 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("vae", help="train / analyse the chunk VAE")
     sub = p.add_subparsers(dest="vae_command", required=True)
     t = sub.add_parser("train", help="train the VAE on a prior; resumes from --out if it holds one")
-    t.add_argument("--prior", required=True, help="prior folder (dexjax prior build)")
-    t.add_argument("--out", required=True, help="results folder (config, metrics, checkpoints)")
+    t.add_argument("--prior", required=True, type=existing_path,
+                   help="prior folder (dexjax prior build)")
+    t.add_argument("--out", required=True, type=output_folder,
+                   help="results folder (config, metrics, checkpoints)")
     t.add_argument("--stop-after", type=int, default=None, help="stop after this many steps")
-    add_dataclass_args(t, VAEConfig)
-    add_dataclass_args(t, TrainConfig)
+    add_config_flags(t, VAEConfig)
+    add_config_flags(t, TrainConfig)
     t.set_defaults(func=_train)
     a = sub.add_parser("analyze", help="sliding-window latents, PCA and chained reconstruction")
-    a.add_argument("--vae", required=True, help="results folder of `dexjax vae train`")
-    a.add_argument("--trajectory", required=True, help="a Trajectory file (e.g. dexjax retarget)")
-    a.add_argument("--out", required=True, help="folder for the figure and the summary")
+    a.add_argument("--vae", required=True, type=existing_path,
+                   help="results folder of `dexjax vae train`")
+    a.add_argument("--trajectory", required=True, type=existing_path,
+                   help="a Trajectory file (e.g. dexjax retarget)")
+    a.add_argument("--out", required=True, type=output_folder,
+                   help="folder for the figure and the summary")
     a.add_argument(
         "--hand-only",
         action="store_true",
@@ -37,12 +43,14 @@ def register(subparsers) -> None:
     a.set_defaults(func=_analyze)
     c = sub.add_parser("cover", help="decoder floor (best z per chunk) and decoded open-loop "
                                      "replay of the validated demos, with the prior's coverage")
-    c.add_argument("--vae", required=True, help="results folder of `dexjax vae train`")
-    c.add_argument("--demos", required=True, help="demos folder (dexjax demos make)")
-    c.add_argument("--prior", default=None,
+    c.add_argument("--vae", required=True, type=existing_path,
+                   help="results folder of `dexjax vae train`")
+    c.add_argument("--demos", required=True, type=existing_path,
+                   help="demos folder (dexjax demos make)")
+    c.add_argument("--prior", default=None, type=existing_path,
                    help="the prior the VAE was trained on (default: the one its config names)")
-    c.add_argument("--out", required=True, help="the JSON report to write")
-    add_dataclass_args(c, CoverConfig)
+    c.add_argument("--out", required=True, type=output_file, help="the JSON report to write")
+    add_config_flags(c, CoverConfig)
     c.set_defaults(func=_cover)
 
 
@@ -82,11 +90,11 @@ def _cover(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if out.suffix != ".json" or not out.parent.is_dir():
-        raise SystemExit(f"--out {out}: expected a .json file in an existing folder")
+        raise UsageError(f"--out {out}: expected a .json file in an existing folder")
     vae = load_vae(args.vae)
     prior = args.prior or json.loads((Path(args.vae) / "config.json").read_text()).get("prior")
     if not prior:
-        raise SystemExit(f"{args.vae}: its config names no prior; pass --prior DIR")
+        raise UsageError(f"{args.vae}: its config names no prior; pass --prior DIR")
     demos, index = load_demos(args.demos)
     cfg = dataclass_from_args(CoverConfig(), args)
     policy = dataclasses.replace(cfg.policy, chunk_len=vae.cfg.chunk_len,

@@ -1,0 +1,269 @@
+"""`dexjax` for a newcomer (issue 13, items 5, 10, 11): a trained policy keeps its task and
+`dexjax evaluate` runs it; one noise setting; no mistyped path is created; errors are one line
+(exit 2: bad command line, 1: failed run; --debug: the traceback); paths are checked before any
+work; every config flag shows its docstring help, its default and its choices."""
+
+import argparse
+import functools
+import json
+import os
+import re
+import subprocess
+import sys
+import types
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from dexjax import pipeline
+from dexjax.cli import build_parser, main
+from dexjax.commands.evaluate import one_noise
+from dexjax.configs import UsageError, load_json, to_dict
+from dexjax.models.policy import PolicyConfig, init_policy
+from dexjax.results import ResultsDir
+from dexjax.sim.demos import read_index, task_config
+from dexjax.sim.task import EnvConfig
+from dexjax.train import policy as tp
+
+# A policy small enough to save and evaluate in seconds; zero weights: every chunk is the mean.
+PCFG = PolicyConfig(head="direct", past_len=3, shift=2, chunk_len=6, execute=2, d_model=16,
+                    heads=2, ff=16, enc_layers=1, dropout=0.0, chunk_frame="absolute")
+
+
+def save_zero_policy(directory) -> None:
+    cfg = tp.PolicyTrainConfig(policy=PCFG, epochs=1)
+    shapes = jax.eval_shape(functools.partial(init_policy, PCFG), jax.random.PRNGKey(0))
+    params = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    d = PCFG.object_dim
+    action = jnp.zeros(25).at[jnp.array([19, 23])].set(1.0)  # rot6d of the identity
+    norm = tp.Normalizer(action, jnp.ones(25), action, jnp.ones(25), jnp.zeros(d), jnp.ones(d))
+    state = tp.TrainState(params, tp.make_optimizer(cfg).init(params), jnp.int32(0), jnp.int32(1))
+    tp.save_policy(directory, state, norm, cfg)
+
+
+def demos_folder(path, goal, episode_len=4):
+    """A demos folder as far as its task goes: index.json with the task make_demos records."""
+    path.mkdir(parents=True)
+    task = EnvConfig(goal_pos=goal, episode_len=episode_len)
+    (path / "index.json").write_text(json.dumps({"fps": 30.0, "demos": [], "task": to_dict(task)}))
+    return path
+
+
+class Stop(Exception):
+    """Ends a pipeline run at its training step."""
+
+
+def trained_by_the_pipeline(out, env_cfg, monkeypatch):
+    """A policy folder as dexjax.pipeline.train_and_evaluate leaves it for the task ``env_cfg``
+    (training replaced by saving a zero-weight policy; no evaluation conditions)."""
+    def train(tcfg, demos, vae, out_dir, eval_fn, log):
+        save_zero_policy(ResultsDir(out_dir).checkpoint_dir)
+        return types.SimpleNamespace(policy=None)
+
+    monkeypatch.setattr(pipeline, "train_policy", train)
+    prep = pipeline.Prepared(vae_dir=out / "vae", demos=[], env_cfg=env_cfg)
+    pipeline.train_and_evaluate(pipeline.quickstart_config("tiny"), prep, "direct", 0, 1, 1, (),
+                                out, log=None)
+    return out
+
+
+def run(argv, capsys):
+    """(exit code, stdout, stderr lines) of `dexjax argv`."""
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err.splitlines()
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """Two demos folders whose tasks have different goals."""
+    root = tmp_path_factory.mktemp("demos")
+    return (demos_folder(root / "a", (0.45, 0.02, 0.078)),
+            demos_folder(root / "b", (0.40, -0.03, 0.115), episode_len=3))
+
+
+# -- item 5: the task travels with the policy; one noise setting; no path is created ---------
+
+
+@pytest.mark.parametrize("entry", ["run_quickstart", "train_and_evaluate"])
+def test_a_trained_policy_folder_holds_its_task(entry, demos, tmp_path, monkeypatch):
+    task = task_config(read_index(demos[0]))
+    prep = pipeline.Prepared(vae_dir=tmp_path / "vae", demos=[], env_cfg=task)
+    seen = {}
+
+    def train(tcfg, demos, vae, out_dir, eval_fn, log):
+        seen["task"] = load_json(EnvConfig, out_dir / "task.json")
+        raise Stop
+
+    monkeypatch.setattr(pipeline, "train_policy", train)
+    monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings: prep)
+    cfg = pipeline.quickstart_config("tiny")
+    with pytest.raises(Stop):
+        if entry == "run_quickstart":
+            pipeline.run_quickstart(cfg, tmp_path / "qs", log=lambda s: None)
+        else:
+            pipeline.train_and_evaluate(cfg, prep, "latent", 0, 1, 1, (), tmp_path / "p", log=None)
+    assert seen["task"] == task and task.goal_pos == (0.45, 0.02, 0.078)
+
+
+def test_evaluate_runs_the_saved_task_unless_demos_are_given(demos, tmp_path, monkeypatch,
+                                                             capsys):
+    trained_on, other = (task_config(read_index(d)) for d in demos)
+    policy = trained_by_the_pipeline(tmp_path / "policy", trained_on, monkeypatch)
+    flags = ["--episodes", "1", "--backend", "c"]
+    assert run(["evaluate", "--policy", policy, *flags, "--env.noise-scale", "0.5",
+                "--out", tmp_path / "own"], capsys)[0] == 0
+    assert run(["evaluate", "--policy", policy / "checkpoints", *flags, "--demos", demos[1],
+                "--out", tmp_path / "other"], capsys)[0] == 0
+    own = json.loads((tmp_path / "own" / "config.json").read_text())
+    assert own["env"] == {**to_dict(trained_on), "noise_scale": 0.5}  # goal, start, length
+    assert own["eval"]["noise"] == 0.5  # the noise used, recorded once and the same in both
+    with_demos = json.loads((tmp_path / "other" / "config.json").read_text())
+    assert with_demos["env"] == {**to_dict(other), "noise_scale": 1.0}
+
+
+def test_evaluate_without_a_saved_task_or_demos_is_refused(tmp_path, capsys):
+    save_zero_policy(tmp_path / "ckpt")  # a checkpoint that never went through the pipeline
+    code, _, err = run(["evaluate", "--policy", tmp_path / "ckpt", "--episodes", "1"], capsys)
+    assert code == 2 and len(err) == 1
+    assert "no task.json" in err[0] and "--demos DIR" in err[0]
+
+
+def test_one_noise_setting():
+    assert one_noise(None, None, 1.0) == 1.0
+    assert one_noise(0.5, None, 1.0) == one_noise(None, 0.5, 1.0) == one_noise(0.5, 0.5, 1.0)
+    with pytest.raises(UsageError, match="--noise 0.5 and --env.noise-scale 1 disagree"):
+        one_noise(0.5, 1.0, 1.0)
+
+
+def test_conflicting_noise_flags_are_refused(tmp_path, capsys):
+    code, _, err = run(["evaluate", "--policy", tmp_path, "--noise", "0.5",
+                        "--env.noise-scale", "1.0"], capsys)
+    assert code == 2 and len(err) == 1
+    assert "--noise 0.5" in err[0] and "--env.noise-scale 1" in err[0]
+
+
+def test_a_mistyped_policy_is_named_and_never_created(tmp_path, capsys):
+    typo = tmp_path / "x" / "TYPO"
+    code, _, err = run(["evaluate", "--policy", typo, "--demos", tmp_path], capsys)
+    assert code == 2 and len(err) == 1 and f"{typo}: no such file or folder" in err[0]
+    assert not (tmp_path / "x").exists()
+
+
+# -- item 10: one-line errors, exit codes, --debug, output paths checked first -----------------
+
+
+def test_a_failed_run_is_one_line_with_exit_code_1_and_debug_raises(tmp_path, capsys):
+    code, _, err = run(["demos", "show", tmp_path], capsys)
+    assert code == 1 and len(err) == 1
+    assert err[0].startswith(f"dexjax: error: {tmp_path}: no index.json")
+    assert "--debug" in err[0]
+    with pytest.raises(ValueError, match="no index.json"):
+        main(["--debug", "demos", "show", str(tmp_path)])
+
+
+def test_the_program_prints_no_traceback(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "dexjax.cli", "demos", "show", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert [ln for ln in proc.stderr.splitlines() if ln.startswith("dexjax:")] == [
+        f"dexjax: error: {tmp_path}: no index.json; expected a folder written by make_demos "
+        "(`dexjax --debug demos ...` shows the traceback)"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["evaluate"], "the following arguments are required: --policy"),
+    (["evaluate", "--policy", ".", "--episodes", "0"], "EvalConfig.episodes must be a positive"),
+    (["quickstart", "--scale", "huge"], "invalid choice: 'huge'"),
+    (["vae", "trian"], "invalid choice: 'trian'"),
+])
+def test_a_bad_command_line_is_one_line_with_exit_code_2(argv, message, capsys):
+    code, out, err = run(argv, capsys)
+    assert code == 2 and out == "" and len(err) == 1
+    assert err[0].startswith("dexjax: error: ") and message in err[0]
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """The first step of each command's work fails loudly: a path error must come before it."""
+    def work(*args, **kwargs):
+        raise AssertionError("the work started")
+
+    import dexjax.hand.render
+    import dexjax.sim.demos
+
+    monkeypatch.setattr(tp, "load_policy", work)
+    monkeypatch.setattr(dexjax.sim.demos, "make_demos", work)
+    monkeypatch.setattr(dexjax.hand.render, "render_pose", work)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["evaluate", "--policy", "{dir}", "--out", "{file}"], "{file} is an existing file"),
+    (["demos", "make", "--out", "{file}/sub"], "{file}/sub: {file} is a file, not a folder"),
+    (["render", "--out", "{dir}"], "{dir} is an existing folder; expected a file"),
+])
+def test_outputs_are_checked_before_the_work(argv, message, tmp_path, no_work, capsys):
+    paths = {"dir": tmp_path, "file": tmp_path / "taken.txt"}
+    paths["file"].write_text("")
+    code, _, err = run([a.format(**paths) for a in argv], capsys)
+    assert code == 2 and len(err) == 1 and message.format(**paths) in err[0]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere")
+def test_an_unwritable_output_is_refused(tmp_path, no_work, capsys):
+    (tmp_path / "ro").mkdir(mode=0o500)
+    code, _, err = run(["demos", "make", "--out", tmp_path / "ro" / "new"], capsys)
+    assert code == 2 and f"{tmp_path / 'ro'} is not writable" in err[0]
+
+
+# -- item 11: help of every flag, defaults, choices, the description --------------------------
+
+
+def help_of(command, flag, capsys, monkeypatch) -> str:
+    """What `dexjax <command> --help` prints for ``flag``: its line and the help below it."""
+    monkeypatch.setenv("COLUMNS", "2000")  # no wrapping
+    with pytest.raises(SystemExit) as stop:
+        main(command + ["--help"])
+    assert stop.value.code == 0
+    text = capsys.readouterr().out
+    block = re.search(rf"^  {re.escape(flag)}\b.*(?:\n {{3,}}.*)*", text, re.M).group(0)
+    return " ".join(block.split())
+
+
+def test_help_shows_the_docstring_defaults_and_choices(capsys, monkeypatch):
+    gamma = help_of(["quickstart"], "--vae.gamma", capsys, monkeypatch)
+    assert gamma.startswith("--vae.gamma VAE.GAMMA KL weight. A trade-off measured on")
+    assert gamma.endswith("1e-3 is kept. (default: 0.001)")
+    assert help_of(["quickstart"], "--scale", capsys, monkeypatch) == (
+        "--scale {tiny,default,paper} the preset it started from (informational). "
+        "(default: default)")
+    steps = help_of(["quickstart"], "--vae-train.steps", capsys, monkeypatch)
+    assert steps.endswith("optimiser steps in the whole run. (default: 3000)")  # --scale default's
+    assert help_of(["render"], "--height", capsys, monkeypatch) == (
+        "--height HEIGHT pixels. (default: 720)")  # from the entry "width, height: pixels."
+    assert help_of(["evaluate"], "--backend", capsys, monkeypatch).startswith("--backend {mjx,c}")
+
+
+def test_the_description_is_a_complete_sentence():
+    description = build_parser().description
+    assert description[0].isupper() and description.endswith(".") and "\n\n" not in description
+
+
+def option_actions(parser, name="dexjax"):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub, p in action.choices.items():
+                yield from option_actions(p, f"{name} {sub}")
+        elif action.option_strings and action.dest != "help":
+            yield name, action
+
+
+def test_every_flag_has_its_help():
+    undocumented = {"kl_warmup"}  # VAEConfig's docstring has no entry for it (dexjax/models/vae.py)
+    missing = [(name, a.option_strings[0]) for name, a in option_actions(build_parser())
+               if not a.help or (a.help.startswith("(default:")
+                                 and a.dest.rsplit(".", 1)[-1] not in undocumented)]
+    assert missing == []
+
