@@ -87,11 +87,11 @@ def test_auto_sync_recovers_a_glove_offset(recorded):
     assert offset == pytest.approx(rec.times[late][0] - rec.times[0], abs=0.01)
 
 
-def test_record_config_and_cli_errors(tmp_path):
+def test_record_config_and_cli_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="glove_to_wrist"):
         rc.RecordConfig(glove_to_wrist=(2.0, 0.0, 0.0, 0.0))
-    with pytest.raises(SystemExit, match="--video"):
-        cli_main(["record", "--out", str(tmp_path / "m.npz")])
+    assert cli_main(["record", "--out", str(tmp_path / "m.npz")]) == 2  # a usage error
+    assert "--video" in capsys.readouterr().err
 
 
 def test_end_to_end_recording_to_policy_data(recorded, tmp_path):

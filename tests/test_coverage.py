@@ -224,4 +224,5 @@ def test_prior_build_writes_coverage_with_and_without_demos(tmp_path, monkeypatc
     empty = tmp_path / "empty"
     _demo_folder(empty, [], [np.zeros((5, 25))])
     with pytest.raises(ValueError, match="no demo passed validation"):
-        main(["prior", "build", "--out", str(tmp_path / "d"), "--demos", str(empty)] + flags)
+        main(["--debug", "prior", "build", "--out", str(tmp_path / "d"), "--demos", str(empty)]
+             + flags)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dexjax.cli import main as cli_main
+from dexjax.configs import save_json
 from dexjax.evaluate.backends import (
     EpochEvaluator,
     EvalConfig,
@@ -113,6 +114,7 @@ def test_evaluate_command(constant_policy, tmp_path, capsys):
         policy.params, tp.make_optimizer(policy.cfg).init(policy.params), jnp.int32(0), jnp.int32(1)
     )
     tp.save_policy(tmp_path / "ckpt", state, policy.norm, policy.cfg)
+    save_json(ENV, tmp_path / "task.json")  # the task, saved beside a trained policy
     code = cli_main(
         [
             "evaluate",

@@ -17,9 +17,9 @@ from dexjax.models.policy import PolicyConfig, execute_slice
 from dexjax.train import policy as tp
 
 A = 25
-CFG = PolicyConfig(
-    head="direct", past_len=4, shift=2, chunk_len=8, execute=3, d_model=8, heads=1, ff=8
-)
+# the loop's mechanics on the buffer as sensed (the markers read it); "estimate" has its own test
+CFG = PolicyConfig(head="direct", past_len=4, shift=2, chunk_len=8, execute=3, d_model=8, heads=1,
+                   ff=8, state_source="sensed")
 
 
 # ---------------------------------------------------------------- toy env: state = last action
@@ -248,3 +248,33 @@ def test_oracle_policy_replays_the_demo(chunk_frame):
     else:
         np.testing.assert_array_equal(got[:, :16], actions[:, :16])  # joints are not transformed
         np.testing.assert_allclose(got, actions, rtol=0, atol=1e-5)
+
+
+def test_estimate_plans_see_commanded_plus_the_mean_offset():
+    """state_source "estimate": every plan's buffer is commanded + the mean sensed-minus-commanded
+    offset of that buffer (numpy reference), in the jitted loop and in the Python loop alike; the
+    commanded entries before the first action are the state sensed at reset."""
+    from dexjax.spaces import estimate_states
+
+    cfg = dataclasses.replace(CFG, state_source="estimate")
+    seen = []
+
+    def plan(buffer, obj, pad):
+        seen.append(np.asarray(buffer))
+        return np.asarray(marker_plan(cfg)(jnp.asarray(buffer), jnp.asarray(obj), pad))
+
+    env = ToyCEnv(toy_reset(jax.random.PRNGKey(3), noise=0.05))
+    s0 = np.asarray(toy_observe(env.state)[0])
+    out = rollout_python(cfg, plan, env, 9)
+    sensed = np.concatenate([np.tile(s0, (cfg.past_len, 1)), out["states"]])
+    commanded = np.concatenate([np.tile(s0, (cfg.past_len, 1)), out["actions"]])
+    for p, buf in enumerate(seen):
+        t = p * cfg.execute + cfg.past_len  # index one past the latest state in the padded arrays
+        sens, cmd = sensed[t - cfg.past_len:t], commanded[t - cfg.past_len:t]
+        want = cmd.copy()
+        want[:, :19] += (sens[:, :19] - cmd[:, :19]).mean(0)
+        np.testing.assert_allclose(buf[:, :19], want[:, :19], atol=1e-5)
+        np.testing.assert_allclose(
+            buf, np.asarray(estimate_states(jnp.asarray(sens), jnp.asarray(cmd))), atol=1e-5)
+    _, trace = run_jit(cfg, 9, noise=0.05, key=3)
+    np.testing.assert_allclose(np.asarray(trace.plans), out["plans"], atol=1e-4)

@@ -67,10 +67,23 @@ def _object_features(pose, state):
     return np.concatenate([pose, (pose[:3] - state[16:19]) @ _gram_schmidt(state[19:25])])
 
 
-@pytest.mark.parametrize("chunk_frame", ["anchor", "absolute"])
-def test_windows_against_brute_force(setup, chunk_frame):
+def _estimated(states, commanded):
+    """Plain numpy: commanded + the mean sensed-minus-commanded offset (joints, position) and
+    R_cmd GS(mean(R_cmd^T R_sensed)) (rotation), for states/commanded [L, 25]."""
+    out = np.array(commanded, np.float64)
+    out[:, :19] += np.mean(states[:, :19] - commanded[:, :19], axis=0)
+    r_cmd = _gram_schmidt(commanded[:, 19:25])
+    rel = np.mean(np.swapaxes(r_cmd, 1, 2) @ _gram_schmidt(states[:, 19:25]), axis=0)
+    rot = r_cmd @ _gram_schmidt(np.concatenate([rel[:, 0], rel[:, 1]]))[None]
+    out[:, 19:25] = np.concatenate([rot[:, :, 0], rot[:, :, 1]], axis=-1)
+    return out
+
+
+@pytest.mark.parametrize("chunk_frame, state_source",
+                         [("anchor", "sensed"), ("absolute", "sensed"), ("anchor", "estimate")])
+def test_windows_against_brute_force(setup, chunk_frame, state_source):
     demos, _, norm, data = setup
-    cfg = dataclasses.replace(POLICY, chunk_frame=chunk_frame)
+    cfg = dataclasses.replace(POLICY, chunk_frame=chunk_frame, state_source=state_source)
     L, n, N = cfg.past_len, cfg.shift, cfg.chunk_len
     widx = np.arange(data.num_windows)
     batch = tp.gather_batch(data, cfg, jnp.asarray(widx))
@@ -78,21 +91,22 @@ def test_windows_against_brute_force(setup, chunk_frame):
     for d in demos:
         T = d.num_frames
         for t in range(T):  # windows whose latest state is t = 0 .. T-1
-            states = [d.robot_state[max(t - L + 1 + i, 0)] for i in range(L)]
+            frames = [max(t - L + 1 + i, 0) for i in range(L)]
+            states = np.array([d.robot_state[f] for f in frames])
+            if state_source == "estimate":  # state f follows action f - 1 (the start: action 0)
+                states = _estimated(states, np.array([d.actions[max(f - 1, 0)] for f in frames]))
             pad = [t - L + 1 + i < 0 for i in range(L)]
             target = np.array([d.actions[min(max(t - L + n + j, 0), T - 1)] for j in range(N)])
             if chunk_frame == "anchor":
-                # relative to the state sensed just before the chunk's first action: frame
-                # t - L + n, i.e. buffer index n - 1 (clipped into the demo like the states)
-                target = _relative(target, d.robot_state[max(t - L + n, 0)])
+                # relative to the state just before the chunk's first action: frame t - L + n,
+                # i.e. buffer index n - 1 (clipped into the demo like the states)
+                target = _relative(target, states[n - 1])
             tpad = [not 0 <= t - L + n + j < T for j in range(N)]
-            np.testing.assert_allclose(
-                batch.states[w], (np.array(states) - S_MEAN) / S_STD, atol=1e-5
-            )
+            np.testing.assert_allclose(batch.states[w], (states - S_MEAN) / S_STD, atol=1e-5)
             np.testing.assert_array_equal(batch.state_pad[w], pad)
             np.testing.assert_allclose(batch.target[w], (target - A_MEAN) / A_STD, atol=1e-5)
             np.testing.assert_array_equal(batch.target_pad[w], tpad)
-            feat = _object_features(d.object_pose[t], d.robot_state[t])
+            feat = _object_features(d.object_pose[t], states[-1])
             obj = (feat - np.asarray(norm.object_mean)) / np.asarray(norm.object_std)
             np.testing.assert_allclose(batch.object_pose[w], obj, atol=1e-5)
             w += 1
@@ -142,7 +156,8 @@ def test_latent_loss_goes_through_the_frozen_decoder(setup):
     from dexjax.evaluate import cover
     from dexjax.train.vae import TrainedVAE
 
-    tb = tp.gather_batch(data, POLICY, jnp.arange(data.num_windows))
+    sensed = dataclasses.replace(POLICY, state_source="sensed")  # the floor anchors on states
+    tb = tp.gather_batch(data, sensed, jnp.arange(data.num_windows))
     tau = np.asarray(tb.target)[~np.asarray(tb.target_pad).any(1)]
     vae = TrainedVAE(VAE, vparams, jnp.full(25, A_MEAN), jnp.full(25, A_STD),
                      jnp.full(25, S_MEAN), jnp.full(25, S_STD))

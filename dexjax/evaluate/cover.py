@@ -127,8 +127,10 @@ def _summary(errs: dict[str, np.ndarray]) -> dict:
 
 
 def demo_chunks(demos: Sequence, n: int, chunk_frame: str) -> np.ndarray:
-    """Every chunk (stride 1) of every demo, anchored like the policy's targets: actions[k ..
-    k+n-1] relative to robot_state[k] -> [C, n, A] physical units."""
+    """Every chunk (stride 1) of every demo, anchored like the policy's targets with
+    state_source "sensed": actions[k .. k+n-1] relative to robot_state[k] -> [C, n, A] physical
+    units. (With "estimate" the anchor is the estimated state, which on clean demos is within a
+    fraction of a millimetre of the recorded one: the hand tracks its commands.)"""
     out = []
     for d in demos:
         a, s = jnp.asarray(d.actions, jnp.float32), jnp.asarray(d.robot_state, jnp.float32)
