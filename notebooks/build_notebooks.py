@@ -49,9 +49,9 @@ NB01 = [
 
 Human hand keypoints -> robot joint angles by per-finger Levenberg-Marquardt IK on the fingertips.
 This notebook reads the `retarget` sub-run of a results folder: per frame and finger the fingertip
-residual (metres) and whether the solver converged, on the real 621-frame MediaPipe sequence in
-`../shared/data`; then it retargets a few frames of that sequence again to draw the human targets
-over the robot's keypoints.
+residual (metres) and whether the solver converged, on the real 621-frame MediaPipe sequence
+shipped with dexjax (`assets/data/`); then it retargets a few frames of that sequence again to draw
+the human targets over the robot's keypoints.
 
 Results folder: `$DEXJAX_RESULTS` (default `results/quickstart`). {PAPER}"""),
     code(setup("import os", np_=True, display="Image, display",
@@ -64,8 +64,8 @@ from dexjax.analysis import Table
 run = res.run("retarget") if res.has_run("retarget") else None
 frames = run.table("real_sequence") if run is not None else None
 if frames is None:
-    print("no retarget run here: the quickstart retargets the real sequence only where "
-          "../shared/data holds it")
+    print("no retarget run here: `dexjax quickstart --out <folder>` makes one (it retargets the "
+          "real sequence shipped with dexjax)")
 else:
     residual = frames.pick("residual_m", "fingertip_residual_m", "residual")
     frames.require("frame", "finger")
@@ -92,12 +92,11 @@ if frames is not None:
     code("""\
 from pathlib import Path
 
-import dexjax
 from dexjax.analysis import retarget_view
+from dexjax.hand.model import REAL_SEQUENCE, asset_path
 
 saved = retarget_view.find_trajectory(run.path) if run is not None else None  # kept by the run
-REAL = Path(os.environ.get("DEXJAX_REAL_SEQUENCE", Path(dexjax.__file__).resolve().parents[2]
-            / "shared" / "data" / "human_hand_right_mediapipe_621x21x3.npy"))
+REAL = Path(os.environ.get("DEXJAX_REAL_SEQUENCE") or asset_path(REAL_SEQUENCE))
 if saved is not None:
     from dexjax.data.containers import Trajectory, load
 
@@ -176,7 +175,7 @@ ready = (vae.checkpoint_dir.is_dir() and any(vae.checkpoint_dir.iterdir())
          and prior_dir is not None and (prior_dir / "prior.npz").is_file())
 if not ready:
     print(f"latent figures need a VAE checkpoint ({vae.checkpoint_dir}) and the prior dataset "
-          f"({prior_dir}/prior.npz): skipped")
+          f"({prior_dir}/prior.npz), which `dexjax quickstart` writes: skipped")
 else:
     from dexjax.analysis import latent
     from dexjax.data.windows import load_prior
@@ -312,14 +311,16 @@ try:
     renderer = rollouts.make_renderer(width=240, height=180)
 except Exception as e:  # noqa: BLE001 - no OpenGL here: MUJOCO_GL=egl (GPU) or osmesa (CPU)
     renderer = None
-    print(f"rendering does not work here ({type(e).__name__}: {e}); frames skipped")
+    print(f"rendering skipped: no OpenGL here ({type(e).__name__}); `apt-get install libosmesa6` "
+          "and start Jupyter with MUJOCO_GL=osmesa, or use MUJOCO_GL=egl on an NVIDIA GPU")
 if renderer is not None and picked:
     strips = {k: rollouts.render_frames(renderer, e, count=5) for k, e in picked.items()}
     first = next(iter(picked.values()))
     plots.frame_strip(strips, titles=[f"t = {t:.1f} s" for t in rollouts.frame_times(first, 5)])
     plt.show()
 elif not picked:
-    print("nothing to show: no saved rollouts and no demonstrations in this results folder")"""),
+    print("nothing to show: no saved rollouts and no demonstrations in this results folder "
+          "(`dexjax quickstart` makes both)")"""),
 ]
 
 NOTEBOOKS = {

@@ -9,7 +9,7 @@ from conftest import REAL_SEQUENCE
 
 from dexjax.cli import main as cli_main
 from dexjax.commands.retarget import read_output
-from dexjax.data.containers import HandMotion
+from dexjax.data.containers import HandMotion, Trajectory, load, save
 from dexjax.hand.kinematics import finger_forward, forward_kinematics, load_hand
 from dexjax.retarget import (
     RetargetConfig,
@@ -21,6 +21,7 @@ from dexjax.retarget import (
     solve_sequence,
 )
 from dexjax.retarget.chain import finger_chain_jacobian
+from dexjax.retarget.pipeline import bridge_affected
 from dexjax.retarget.plots import plot_retarget_strip
 from dexjax.spaces import (
     FINGER_JOINTS,
@@ -325,3 +326,154 @@ def test_cli_writes_the_documented_layout(tmp_path, real_traj):
         assert z["converged"].dtype == bool
     (traj,) = read_output(out)
     np.testing.assert_allclose(traj.actions, real_traj.actions, atol=1e-5)
+
+
+def _with_nan(kp, frames):
+    out = np.array(kp)
+    out[frames] = np.nan
+    return out
+
+
+# Twelve NaN frames (the issue's count): scattered, three short gaps, one long gap.
+TWELVE_NAN = [
+    np.sort(np.random.default_rng(0).choice(np.arange(1, 621), 12, replace=False)),
+    np.r_[100:104, 300:304, 500:504],
+    np.arange(243, 255),
+]
+
+
+def test_bridge_affected_marks_the_frames_that_depend_on_bridging():
+    invalid = np.array([False, False, True, False, True, False])
+    np.testing.assert_array_equal(bridge_affected(invalid, "first_frame"), [0, 0, 1, 1, 1, 1])
+    np.testing.assert_array_equal(bridge_affected(invalid, "sequence"), [1] * 6)
+    assert not bridge_affected(np.zeros(4, bool), "sequence").any()
+    assert not bridge_affected(np.zeros(4, bool), "first_frame").any()
+
+
+@pytest.mark.parametrize("calibration", ["sequence", "first_frame"])
+def test_every_frame_changed_by_nan_bridging_is_flagged(real_motion, real_traj, hand, calibration):
+    cfg = RetargetConfig(calibration=calibration)
+    clean = real_traj if cfg == CFG else retarget(real_motion, cfg, hand)
+    for bad in TWELVE_NAN:
+        motion = HandMotion.from_wrist_frame_keypoints(_with_nan(real_motion.keypoints, bad), 30.0)
+        traj = retarget(motion, cfg, hand)
+        flag = traj.extras["bridge_affected"]
+        change = np.abs(traj.actions[:, :16] - clean.actions[:, :16]).max(axis=1)
+        changed = np.flatnonzero(change > 0.05)
+        after = changed[changed >= bad.min()]
+        lag = after - bad[np.searchsorted(bad, after, side="right") - 1]  # since the last NaN
+        print(
+            f"{calibration}, NaN at {bad.tolist()}: {changed.size} frames changed > 0.05 rad, "
+            f"{changed.size - after.size} before the first NaN frame, the others up to "
+            f"{lag.max(initial=0)} frames after a NaN frame; {flag.sum()} flagged"
+        )
+        assert flag.dtype == bool and flag.shape == (621,)
+        assert flag[bad].all() and flag[changed].all()
+        assert traj.meta["num_bridge_affected_frames"] == flag.sum()
+        if calibration == "first_frame":  # frames before the first NaN frame are solved as before
+            np.testing.assert_array_equal(np.flatnonzero(~flag), np.arange(bad.min()))
+            np.testing.assert_array_equal(traj.actions[~flag], clean.actions[~flag])
+    assert not clean.extras["bridge_affected"].any()
+
+
+def _cli(args, capsys):
+    """`dexjax retarget ...` -> (exit code, stdout, stderr)."""
+    code = cli_main(["retarget", *map(str, args)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_writes_one_output_per_input_named_by_its_path(
+    tmp_path, real_motion, real_traj, capsys
+):
+    kp = np.asarray(real_motion.keypoints)
+    (tmp_path / "in" / "A").mkdir(parents=True)
+    (tmp_path / "in" / "B").mkdir()
+    np.save(tmp_path / "in" / "A" / "seq.npy", kp)
+    np.save(tmp_path / "in" / "B" / "seq.npy", _with_nan(kp, TWELVE_NAN[0]))
+    inputs = [tmp_path / "in" / "A" / "seq.npy", tmp_path / "in" / "B" / "seq.npy"]
+    out = tmp_path / "out"
+    code, stdout, _ = _cli([*inputs, "--out", out, "--chunk", 1], capsys)
+    assert code == 0
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.npz")) == [
+        "A/seq.npz",
+        "B/seq.npz",
+    ]
+    a, b = (load(out / n / "seq.npz", expect=Trajectory) for n in "AB")
+    np.testing.assert_allclose(a.actions, real_traj.actions, atol=1e-5)
+    assert not a.extras["bridge_affected"].any()
+    assert b.extras["nan_frames"].sum() == 12 and b.extras["bridge_affected"].all()
+    assert "12 NaN frames bridged, 621 frames flagged bridge_affected" in stdout
+    # the one-file layout names its inputs the same way
+    code, _, _ = _cli([*inputs, "--out", tmp_path / "both.npz", "--chunk", 1], capsys)
+    assert code == 0
+    with np.load(tmp_path / "both.npz") as z:
+        assert z["names"].tolist() == ["A/seq", "B/seq"]
+        assert z["1/bridge_affected"].all()
+    assert [t.num_frames for t in read_output(tmp_path / "both.npz")] == [621, 621]
+
+
+def _refuse_work(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("retarget_batch ran; the command should have refused first")
+
+    monkeypatch.setattr("dexjax.retarget.pipeline.retarget_batch", fail)
+
+
+def test_cli_refuses_two_inputs_of_one_name_before_any_work(
+    tmp_path, real_motion, capsys, monkeypatch
+):
+    _refuse_work(monkeypatch)
+    np.save(tmp_path / "seq.npy", np.asarray(real_motion.keypoints))
+    save(tmp_path / "seq.npz", real_motion)
+    inputs = [tmp_path / "seq.npy", tmp_path / "seq.npz"]
+    code, _, err = _cli([*inputs, "--out", tmp_path / "o"], capsys)
+    assert code == 2, err
+    assert "both get the name 'seq'" in err and str(tmp_path / "seq.npz") in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_never_overwrites_an_input(tmp_path, real_motion, capsys, monkeypatch):
+    _refuse_work(monkeypatch)
+    src = tmp_path / "in" / "a.npz"
+    save(src, real_motion)
+    before = src.read_bytes()
+    # --out the file itself, --out a folder that would hold in/a.npz, --plot the file
+    for flags in (
+        ["--out", src],
+        ["--out", tmp_path / "in"],
+        ["--out", tmp_path / "o", "--plot", src],
+    ):
+        code, _, err = _cli([src, *flags], capsys)
+        assert code == 2, err
+        assert f"would overwrite the input {src}" in err
+    assert src.read_bytes() == before
+
+
+def test_cli_reports_each_bad_input_and_writes_the_rest(tmp_path, real_motion, real_traj, capsys):
+    kp = np.asarray(real_motion.keypoints)
+    folder = tmp_path / "in"
+    folder.mkdir()
+    np.save(folder / "good.npy", kp)
+    np.save(folder / "shape.npy", kp[:, :20])
+    np.save(folder / "all_nan.npy", np.full((5, 21, 3), np.nan))
+    np.save(folder / "centimetres.npy", 100 * kp)
+    (folder / "corrupt.npz").write_bytes(b"not a zip file")
+    missing = tmp_path / "missing.npy"
+    code, stdout, err = _cli([folder, missing, "--out", tmp_path / "out", "--chunk", 1], capsys)
+    assert code == 1
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.npz"]
+    traj = load(tmp_path / "out" / "good.npz", expect=Trajectory)
+    np.testing.assert_allclose(traj.actions, real_traj.actions, atol=1e-5)
+    lines = {line.split(": ", 2)[1]: line for line in err.splitlines() if "skipped" in line}
+    reasons = {
+        folder / "shape.npy": "expected [T, 21, 3]",
+        folder / "all_nan.npy": "none of its 5 frames is valid",
+        folder / "centimetres.npy": "Keypoints must be in metres",
+        folder / "corrupt.npz": "not a readable dexjax .npz file",
+        missing: "not an existing .npy/.npz file or folder",
+    }
+    assert sorted(lines) == sorted(f"skipped {p}" for p in reasons), err
+    for path, reason in reasons.items():
+        assert reason in lines[f"skipped {path}"], lines[f"skipped {path}"]
+    assert "5 input(s) skipped" in stdout

@@ -5,14 +5,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
-from pathlib import Path
 
 from dexjax.commands import add_config_flags, output_folder
 from dexjax.configs import dataclass_from_args
-
-# The real 621-frame sequence beside a development checkout (../shared/data); absent elsewhere.
-REAL_SEQUENCE = (Path(__file__).resolve().parents[3] / "shared" / "data"
-                 / "human_hand_right_mediapipe_621x21x3.npy")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,11 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dexjax.hand.model import REAL_SEQUENCE, asset_path
     from dexjax.pipeline import quickstart_config, run_quickstart
 
     base = quickstart_config(args.scale or "default")
-    if not base.real_sequence and REAL_SEQUENCE.exists():
-        base = dataclasses.replace(base, real_sequence=str(REAL_SEQUENCE))
+    if not base.real_sequence:  # the real sequence shipped with dexjax (assets/data/)
+        base = dataclasses.replace(base, real_sequence=str(asset_path(REAL_SEQUENCE)))
     cfg = dataclass_from_args(base, args)
     t0 = time.perf_counter()
     run_quickstart(cfg, args.out)

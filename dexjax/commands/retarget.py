@@ -6,27 +6,36 @@ keypoint 0 and the hand's axes come from the palm keypoints), HandMotion ``.npz`
 (dexjax.data.containers), or folders of either. All inputs form one batch, cut into chunks of
 ``--chunk`` sequences that share one compiled program.
 
+Names: each input is named by its path relative to the inputs' common folder, without the suffix
+(``in/A/seq.npy`` and ``in/B/seq.npy`` are ``A/seq`` and ``B/seq``; a single input is its stem).
+Before any work the command refuses two inputs of one name and an output that would overwrite an
+input. An input that cannot be read or retargeted (bad shape, corrupt file, no valid frame, wrong
+units) is reported with its reason while the others are written; the exit status is then 1.
+
 Output layout (one ``.npz``): with one input, the Trajectory written by
 ``dexjax.data.containers.save`` (so ``load(FILE)`` returns it) plus the top-level keys
 ``actions`` [T, 25], ``fingertip_residual`` [T, 5] metres, ``converged`` [T, 5] bool,
-``nan_frames`` [T] bool. With several inputs, FILE is a folder's worth of files in one: the keys
-are prefixed ``<i>/`` (i = input index: ``0/actions``, ...), and ``names`` [B] lists the inputs;
-``--out`` ending in a folder (no .npz suffix) writes one Trajectory file per input instead.
-``read_output(FILE)`` reads either .npz layout back as a list of Trajectories (the top-level
-copies make ``dexjax.data.containers.load`` refuse the file as it stands).
+``nan_frames`` [T] bool, ``bridge_affected`` [T] bool (frames whose solution depends on the
+bridged NaN frames: dexjax.retarget.pipeline.bridge_affected). With several inputs, FILE is a
+folder's worth of files in one: the keys are prefixed ``<i>/`` (i = input index: ``0/actions``,
+...), and ``names`` [B] lists the inputs' names; ``--out`` ending in a folder (no .npz suffix)
+writes one Trajectory file per input instead, ``<out>/<name>.npz``. ``read_output(FILE)`` reads
+either .npz layout back as a list of Trajectories (the top-level copies make
+``dexjax.data.containers.load`` refuse the file as it stands).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from dexjax.commands import add_config_flags, output_file, output_folder
-from dexjax.configs import dataclass_from_args
+from dexjax.configs import UsageError, dataclass_from_args
 from dexjax.data.containers import HandMotion, Trajectory, load, save
 from dexjax.retarget.config import RetargetConfig
 
@@ -59,20 +68,59 @@ def output_path(text: str) -> str:
     return output_file(text) if Path(text).suffix == ".npz" else output_folder(text)
 
 
-def _expand(paths: list[str]) -> list[Path]:
-    out = []
+def _expand(paths: list[str]) -> tuple[list[Path], dict[Path, str]]:
+    """Input arguments -> (the .npy/.npz files they name, {bad argument: reason})."""
+    files, bad = [], {}
     for s in paths:
         path = Path(s)
         if path.is_dir():
             found = sorted([*path.glob("*.npy"), *path.glob("*.npz")])
+            files.extend(found)
             if not found:
-                raise ValueError(f"{path}: folder holds no .npy or .npz file")
-            out.extend(found)
-        elif path.suffix in (".npy", ".npz") and path.exists():
-            out.append(path)
+                bad[path] = "folder holds no .npy or .npz file"
+        elif path.suffix in (".npy", ".npz") and path.is_file():
+            files.append(path)
         else:
-            raise ValueError(f"{path}: not an existing .npy/.npz file or folder")
-    return out
+            bad[path] = "not an existing .npy/.npz file or folder"
+    return files, bad
+
+
+def input_names(paths: list[Path]) -> list[str]:
+    """Each path relative to the paths' common folder, without its suffix (module docstring).
+
+    Raises:
+        UsageError: naming the inputs when two of them get one name.
+    """
+    if not paths:
+        return []
+    full = [Path(os.path.abspath(p)) for p in paths]
+    root = os.path.commonpath([p.parent for p in full])
+    names = [p.relative_to(root).with_suffix("").as_posix() for p in full]
+    seen: dict[str, Path] = {}
+    for name, path in zip(names, paths):
+        if name in seen:
+            raise UsageError(
+                f"inputs {seen[name]} and {path} both get the name {name!r}; expected one input "
+                "per name (rename one, or retarget them in separate runs)"
+            )
+        seen[name] = path
+    return names
+
+
+def output_paths(out: Path, names: list[str]) -> list[Path]:
+    """The files ``write_output`` writes for these input names (module docstring)."""
+    return [out] if out.suffix == ".npz" else [out / f"{n}.npz" for n in names]
+
+
+def check_no_overwrite(inputs: list[Path], outputs: list[Path]) -> None:
+    """Raises UsageError naming the input when an output file is one of the inputs."""
+    given = {p.resolve(): p for p in inputs}
+    for out in outputs:
+        if out.resolve() in given:
+            raise UsageError(
+                f"{out} would overwrite the input {given[out.resolve()]}; expected output "
+                "paths (--out, --plot) that are none of the inputs"
+            )
 
 
 def load_motion(path: Path, frame: str, fps: float) -> HandMotion:
@@ -92,16 +140,18 @@ def load_motion(path: Path, frame: str, fps: float) -> HandMotion:
 
 
 def _summary(trajs: list[Trajectory]) -> dict:
-    res = np.concatenate([t.extras["fingertip_residual"] for t in trajs])
-    conv = np.concatenate([t.extras["converged"] for t in trajs])
-    nan = np.concatenate([t.extras["nan_frames"] for t in trajs])
+    def total(key):
+        return np.concatenate([t.extras[key] for t in trajs])
+
+    res = total("fingertip_residual")
     return {
         "sequences": len(trajs),
         "frames": int(res.shape[0]),
-        "nan_frames": int(nan.sum()),
+        "nan_frames": int(total("nan_frames").sum()),
+        "bridge_affected_frames": int(total("bridge_affected").sum()),
         "median_fingertip_residual_mm": float(1e3 * np.median(res)),
         "p95_fingertip_residual_mm": float(1e3 * np.percentile(res, 95)),
-        "converged_share": float(conv.mean()),
+        "converged_share": float(total("converged").mean()),
     }
 
 
@@ -112,7 +162,7 @@ def _arrays(traj: Trajectory) -> dict[str, np.ndarray]:
 def write_output(out: Path, trajs: list[Trajectory], names: list[str]) -> list[Path]:
     """Write the trajectories per the module docstring's layout. Returns the files written."""
     if out.suffix != ".npz":
-        return [save(out / f"{n}.npz", t) for n, t in zip(names, trajs)]
+        return [save(path, t) for path, t in zip(output_paths(out, names), trajs)]
     if len(trajs) == 1:
         save(out, trajs[0])
         with np.load(out, allow_pickle=False) as z:
@@ -149,6 +199,15 @@ def read_output(path: str | Path) -> list[Trajectory]:
     return out
 
 
+def _load_checked(path: Path, frame: str, fps: float, cfg: RetargetConfig) -> HandMotion:
+    """One input read and checked as the retargeter will (prepare_motion raises on bad input)."""
+    from dexjax.retarget.pipeline import prepare_motion
+
+    motion = load_motion(path, frame, fps)
+    prepare_motion(motion, cfg)
+    return motion
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -158,8 +217,23 @@ def run(args: argparse.Namespace) -> int:
     cfg = dataclass_from_args(RetargetConfig(), args, prefix="cfg.")
     if args.chunk < 1:
         raise ValueError(f"--chunk is {args.chunk}; expected >= 1")
-    paths = _expand(args.keypoints)
-    motions = [load_motion(p, args.frame, args.fps) for p in paths]
+    paths, failed = _expand(args.keypoints)
+    names = input_names(paths)
+    out = Path(args.out)
+    plot = [Path(args.plot)] if args.plot else []
+    check_no_overwrite(paths, [*output_paths(out, names), *plot])
+    motions, kept = [], []
+    for path, name in zip(paths, names):
+        try:
+            motions.append(_load_checked(path, args.frame, args.fps, cfg))
+            kept.append(name)
+        except Exception as e:  # noqa: BLE001 - any bad file is reported and skipped
+            failed[path] = f"{type(e).__name__}: {str(e).removeprefix(f'{path}: ')}"
+    for path, reason in failed.items():
+        print(f"retarget: skipped {path}: {reason}", file=sys.stderr)
+    if not motions:
+        print(f"retarget: none of the {len(failed)} inputs could be retargeted", file=sys.stderr)
+        return 1
     hand = load_hand()
     chunk = min(args.chunk, len(motions))
     trajs: list[Trajectory] = []
@@ -168,8 +242,7 @@ def run(args: argparse.Namespace) -> int:
             part = motions[i : i + chunk]
             trajs.extend(retarget_batch(part, cfg, hand, batch_size=chunk))
             bar.update(sum(m.num_frames for m in part))
-    names = [p.stem for p in paths]
-    written = write_output(Path(args.out), trajs, names)
+    written = write_output(out, trajs, kept)
     if args.plot:
         from dexjax.retarget.plots import plot_retarget_strip
 
@@ -177,8 +250,10 @@ def run(args: argparse.Namespace) -> int:
     s = _summary(trajs)
     print(
         f"retargeted {s['frames']} frames in {s['sequences']} sequence(s) "
-        f"({s['nan_frames']} NaN frames bridged): fingertip residual median "
+        f"({s['nan_frames']} NaN frames bridged, {s['bridge_affected_frames']} frames flagged "
+        f"bridge_affected): fingertip residual median "
         f"{s['median_fingertip_residual_mm']:.3f} mm, p95 {s['p95_fingertip_residual_mm']:.2f} mm;"
         f" converged {100 * s['converged_share']:.1f}%; wrote {', '.join(map(str, written))}"
+        + (f"; {len(failed)} input(s) skipped (listed above)" if failed else "")
     )
-    return 0
+    return 1 if failed else 0

@@ -1,9 +1,12 @@
 """Loading dexjax's hand and scene MJCF from assets/ as C MuJoCo models.
 
-Files (all in ``assets/``):
+Files (all in the repository's ``assets/`` folder; ``dexjax/assets`` links to it, so a wheel ships
+them inside the package, where ``ASSETS_DIR`` finds them in a checkout and an installed copy
+alike):
     hand.xml    the Faive-like right hand on a fixed base (palm frame = world frame).
     scene.xml   the pick-and-place scene: hand on a mocap-welded floating wrist, handle cube, goal.
     cube.xml    the handle cube alone; hand_*.xml are the parts both models include.
+    data/       REAL_SEQUENCE, real hand keypoints (data/README.md: source and licence).
 """
 
 from __future__ import annotations
@@ -12,12 +15,14 @@ from pathlib import Path
 
 import mujoco
 
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
-"""The repository's assets/ folder."""
+ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets"
+"""dexjax/assets: the repository's assets/ folder (a link to it in a checkout)."""
 
 HAND_XML = "hand.xml"
 SCENE_XML = "scene.xml"
 CUBE_XML = "cube.xml"
+REAL_SEQUENCE = "data/human_hand_right_mediapipe_621x21x3.npy"
+"""[621, 21, 3] float64: a real right hand from MediaPipe, metres, in the hand's own frame."""
 
 PALM_BODY = "palm"
 CUBE_BODY = "cube"
@@ -36,7 +41,8 @@ def asset_path(name: str) -> Path:
     """
     path = ASSETS_DIR / name
     if not path.is_file():
-        known = sorted(p.name for p in ASSETS_DIR.glob("*")) if ASSETS_DIR.is_dir() else []
+        known = sorted(p.relative_to(ASSETS_DIR).as_posix() for p in ASSETS_DIR.rglob("*")
+                       if p.is_file())
         raise ValueError(f"no asset named {name!r} in {ASSETS_DIR}; expected one of {known}")
     return path
 

@@ -11,7 +11,8 @@ Steps for each sequence:
    (held constant before the first and after the last valid frame), wrist quaternions
    sign-aligned and normalised-linearly interpolated. Nothing is solved on NaN. A sequence with no
    valid frame, or whose median palm size is outside ``hand_size_range`` (metres; a hand 10x too
-   large means centimetres or millimetres went in), raises ValueError.
+   large means centimetres or millimetres went in), raises ValueError. Frames whose solution
+   depends on the bridging are flagged ``bridge_affected`` (``bridge_affected`` below).
 2. Human finger lengths calibrated per sequence (dexjax.retarget.mapping).
 3. On the device, one jitted program for the whole batch (``vmap`` over sequences): the hand
    frame and per-finger scaled palm-frame targets of every frame, the per-finger IK along time
@@ -122,6 +123,29 @@ def _bridge_quat(quat: np.ndarray, valid: np.ndarray) -> np.ndarray:
         prev = q[i]
     q = bridge(q, valid)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def bridge_affected(invalid: np.ndarray, calibration: str) -> np.ndarray:
+    """Frames whose solution depends on the bridged (invalid) frames.
+
+    Args:
+        invalid: [T] bool, the bridged frames.
+        calibration: ``RetargetConfig.calibration``.
+
+    Returns:
+        [T] bool. None without a bridged frame. With calibration "sequence", every frame: the
+        finger lengths are medians over the valid frames, so bridging scales every frame's targets
+        (by up to ~0.1% for 12 of the real sequence's 621 frames), and the IK turns changes that
+        small into joint changes of up to 0.6 rad, before a gap as well. With "first_frame", every
+        frame from the first bridged one on: the frames before it are solved exactly as without
+        NaN, and each later frame warm-starts from the one before, a memory that on the real
+        sequence carried a 12-frame gap's effect (> 0.05 rad) more than 300 frames on
+        (tests/test_retarget.py), so no shorter window bounds it.
+    """
+    invalid = np.asarray(invalid, bool)
+    if calibration == "sequence":
+        return np.full(invalid.shape, invalid.any())
+    return np.logical_or.accumulate(invalid)
 
 
 def prepare_motion(motion: HandMotion, cfg: RetargetConfig) -> PreparedMotion:
@@ -242,8 +266,9 @@ def retarget_batch(
 
     Returns:
         B Trajectories at the input fps: actions [T, 25]; extras fingertip_residual [T, 5] metres,
-        converged [T, 5] bool, nan_frames [T] bool, iterations [T, 5]; meta with the name,
-        num_nan_frames, scales and the config.
+        converged [T, 5] bool, nan_frames [T] bool, bridge_affected [T] bool (``bridge_affected``),
+        iterations [T, 5]; meta with the name, num_nan_frames, num_bridge_affected_frames, scales
+        and the config.
 
     Raises:
         ValueError: on bad input (see ``prepare_motion``), naming the motion.
@@ -275,10 +300,12 @@ def retarget_batch(
     ref_lengths = np.asarray(robot_reference(hand).lengths)
     trajectories = []
     for b, (motion, prep, t) in enumerate(zip(motions, prepared, lengths)):
+        affected = bridge_affected(prep.invalid, cfg.calibration)
         extras = {
             "fingertip_residual": np.asarray(out["fingertip_residual"][b, :t]),
             "converged": np.asarray(out["converged"][b, :t], bool),
             "nan_frames": prep.invalid.copy(),
+            "bridge_affected": affected,
             "iterations": np.asarray(out["iterations"][b, :t]),
         }
         meta = {
@@ -287,6 +314,7 @@ def retarget_batch(
             "input_meta": motion.meta,
             "input_fps": float(motion.fps),
             "num_nan_frames": int(prep.invalid.sum()),
+            "num_bridge_affected_frames": int(affected.sum()),
             "human_finger_lengths": prep.human_lengths.tolist(),
             "finger_scales": (ref_lengths / prep.human_lengths).tolist(),
             "retarget_config": to_dict(cfg),
