@@ -2,7 +2,14 @@
 # The paper-scale studies (noise robustness over 1,200 epochs; error vs number of demos at 500
 # epochs) on one GPU, staged into calls that each end within BUDGET_S seconds.
 #
-# Usage: [SCALE=paper] bash experiments/paper_gpu.sh RESULTS_DIR [BUDGET_S] [WORKERS] [PACK_TAR]
+# Usage: [SCALE=paper] [NOISE_ARGS=...] [DEMOS_ARGS=...] \
+#        bash experiments/paper_gpu.sh RESULTS_DIR [BUDGET_S] [WORKERS] [PACK_TAR]
+#
+# NOISE_ARGS / DEMOS_ARGS: more flags for experiments/noise_robustness.py / num_demos.py (e.g. the
+# paper's epochs, seeds and episodes on a smaller prepared pipeline: SCALE=default with
+# NOISE_ARGS="--epochs 1200 --eval-every 100 --seeds 0 1 2 --base.eval.episodes 256
+# --base.eval.backend mjx"). A RESULTS_DIR/pipeline prepared elsewhere (its VAE finished and its
+# vae_cover.json written) is used as it is, without its prior's frames.
 #
 # Each call resumes whatever RESULTS_DIR holds: the prepared pipeline (prior -> VAE -> demos ->
 # cover), then WORKERS processes share the GPU, each training its shard of the policies
@@ -27,7 +34,7 @@ nvidia-smi -L 2>/dev/null | tee -a "$res/logs/devices.txt"
 
 echo "== prepare $(date -u +%T)"
 timeout "$(left)" python3 experiments/noise_robustness.py "${common[@]}" --out "$res/noise" \
-  --prepare-only >> "$res/logs/prepare.log" 2>&1
+  ${NOISE_ARGS:-} --prepare-only >> "$res/logs/prepare.log" 2>&1
 echo "prepare rc=$? $(date -u +%T)"; tail -5 "$res/logs/prepare.log"
 
 if [ -f "$res/pipeline/vae_cover.json" ]; then
@@ -35,19 +42,20 @@ if [ -f "$res/pipeline/vae_cover.json" ]; then
   half=$(( workers / 2 > 0 ? workers / 2 : 1 ))
   for i in $(seq 0 $(( half - 1 ))); do
     timeout "$(left)" python3 experiments/noise_robustness.py "${common[@]}" --out "$res/noise" \
-      --shard "$i/$half" >> "$res/logs/noise_w$i.log" 2>&1 &
+      ${NOISE_ARGS:-} --shard "$i/$half" >> "$res/logs/noise_w$i.log" 2>&1 &
   done
   rest=$(( workers - half > 0 ? workers - half : 1 ))
   for i in $(seq 0 $(( rest - 1 ))); do
     timeout "$(left)" python3 experiments/num_demos.py "${common[@]}" --out "$res/num_demos" \
-      --shard "$i/$rest" >> "$res/logs/num_demos_w$i.log" 2>&1 &
+      ${DEMOS_ARGS:-} --shard "$i/$rest" >> "$res/logs/num_demos_w$i.log" 2>&1 &
   done
   wait
   echo "workers done $(date -u +%T)"
   for study in noise_robustness num_demos; do
-    dir=$res/$([ $study = noise_robustness ] && echo noise || echo num_demos)
+    if [ $study = noise_robustness ]; then dir=$res/noise; args=${NOISE_ARGS:-}
+    else dir=$res/num_demos; args=${DEMOS_ARGS:-}; fi
     echo "== aggregate $study $(date -u +%T)"
-    timeout "$(left)" python3 "experiments/$study.py" "${common[@]}" --out "$dir" \
+    timeout "$(left)" python3 "experiments/$study.py" "${common[@]}" --out "$dir" $args \
       >> "$res/logs/aggregate_$study.log" 2>&1
     echo "rc=$?"; grep -v "^epoch" "$res/logs/aggregate_$study.log" | tail -30
   done
