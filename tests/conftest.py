@@ -14,5 +14,4 @@ jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "dex
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
-REAL_SEQUENCE = SHARED_DATA / "human_hand_right_mediapipe_621x21x3.npy"
+REAL_SEQUENCE = REPO / "assets" / "data" / "human_hand_right_mediapipe_621x21x3.npy"  # shipped
