@@ -58,6 +58,18 @@ def test_resumed_equals_uninterrupted(prior, full_run, tmp_path, capsys):
     assert steps == [10, 20, 30, 40]
 
 
+def test_resume_on_another_prior_is_refused(prior, tmp_path):
+    """Issue 13 item 2: a run stopped on one prior and resumed with another refuses, naming both;
+    the same prior resumes."""
+    other = write_smooth_prior(tmp_path / "other", seed=7)
+    train_vae(TINY, TCFG, prior, tmp_path / "run", stop_after=20, show_progress=False)
+    with pytest.raises(ValueError, match=r"trained on another prior .*other.* it was trained on "
+                                         rf".*{prior.name}"):
+        train_vae(TINY, TCFG, other, tmp_path / "run", show_progress=False)
+    _, metrics = train_vae(TINY, TCFG, prior, tmp_path / "run", show_progress=False)
+    assert metrics["step"] == TCFG.steps
+
+
 def test_metrics_log_drops_only_a_partial_last_line(tmp_path, capsys):
     path = tmp_path / "metrics.jsonl"
     good = [{"step": s, "loss": 1.0 / s} for s in (10, 20, 30)]

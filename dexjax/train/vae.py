@@ -18,6 +18,7 @@ any checkpoint sees exactly the batches of an uninterrupted one. An "epoch" is W
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from collections.abc import Callable
@@ -330,6 +331,21 @@ def _extra(state: TrainState, data: VAEData) -> dict:
             "state_mean": data.state_mean, "state_std": data.state_std}
 
 
+def _check_same_prior(saved: dict, data: VAEData, out_dir, prior) -> None:
+    """Refuse to resume on another prior: the checkpoint keeps the normalisation it was trained
+    with (chunk and state mean/std [A]), which any change of the prior's frames changes."""
+    names = ("mean", "std", "state_mean", "state_std")
+    if all(np.allclose(np.asarray(saved[k]), np.asarray(getattr(data, k)), rtol=1e-6, atol=1e-7)
+           for k in names):
+        return
+    recorded = ResultsDir(out_dir).path / "config.json"
+    was = json.loads(recorded.read_text()).get("prior") if recorded.exists() else None
+    raise ValueError(f"{out_dir} holds a VAE run trained on another prior (the prior given now, "
+                     f"{prior if isinstance(prior, (str, Path)) else 'in memory'}, has other "
+                     f"statistics than the checkpoint's; it was trained on {was or 'an unrecorded'}"
+                     " prior); resume with that prior or use a new --out folder")
+
+
 def _save(ckpt: Checkpointer, state: TrainState, data: VAEData, config: dict) -> None:
     ckpt.save(
         int(state.step),
@@ -407,6 +423,7 @@ def train_vae(
             },
             step=resumed,
         )
+        _check_same_prior(items["extra"], data, out_dir, prior)
         state = TrainState(
             step=jnp.asarray(items["extra"]["step"], jnp.int32),
             params=items["params"],
