@@ -31,6 +31,7 @@ from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
 from dexjax.results import ResultsDir
 from dexjax.sim.demos import DemosConfig, load_demos, make_demos, plot_demos, task_config
+from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy import PolicyTrainConfig, train_policy
 from dexjax.train.vae import TrainConfig, train_vae, vae_finished
 
@@ -155,8 +156,8 @@ class Prepared:
 def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print,
             timings: dict | None = None) -> Prepared:
     """Step 1 of the method and the demos: retarget the real sequence (if any), build the prior,
-    train the VAE, make and validate the demos. Stages whose output exists are skipped; the VAE
-    resumes from its checkpoint."""
+    train the VAE, make and validate the demos. Stages whose output exists are skipped (and keep
+    the timings an earlier run put in ``timings``); the VAE resumes from its checkpoint."""
     timings = {} if timings is None else timings
     if cfg.real_sequence:
         t0 = _stage(log, "retarget the real sequence")
@@ -173,21 +174,21 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
             prior_cfg = dataclasses.replace(prior_cfg, workspace=scene_workspace(prior_cfg.workspace))
         report = build_prior(prior_cfg, out / "prior")
         log(f"prior: {report.get('frames', '?')} frames in {report.get('sequences', '?')} sequences")
-    timings["prior_s"] = time.perf_counter() - t0
+        timings["prior_s"] = time.perf_counter() - t0
 
     t0 = _stage(log, "LSTM VAE")
     if not vae_done:
         _, vae_summary = train_vae(cfg.vae, cfg.vae_train, out / "prior", out / "vae")
         log(f"vae: {vae_summary}")
-    timings["vae_s"] = time.perf_counter() - t0
+        timings["vae_s"] = time.perf_counter() - t0
 
     t0 = _stage(log, "demos: simulated demonstrator -> retarget -> filter -> DTW -> validate")
     if not (out / "demos" / "index.json").exists():
         make_demos(cfg.demos, out / "demos", log=log)
+        timings["demos_s"] = time.perf_counter() - t0
     demos, index = load_demos(out / "demos")
     plot_demos(out / "demos", ResultsDir(out / "demos").figure_path("demos"))
     log(f"demos: {len(demos)} of {cfg.demos.num} passed validation")
-    timings["demos_s"] = time.perf_counter() - t0
 
     t0 = _stage(log, "VAE cover: prior coverage, decoder floor and decoded replay on the demos")
     env_cfg = task_config(index)
@@ -195,8 +196,8 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
         report = json.loads((out / "vae_cover.json").read_text())
     else:
         report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
+        timings["cover_s"] = time.perf_counter() - t0
     log(format_cover(report))
-    timings["cover_s"] = time.perf_counter() - t0
     return Prepared(vae_dir=out / "vae", demos=demos, env_cfg=env_cfg)
 
 
@@ -223,9 +224,15 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
                    log: Callable[[str], None] = print) -> list[dict]:
     """Run (or resume) every stage into ``out_dir``; returns the aggregate comparison rows."""
     out = Path(out_dir)
+    recorded = _recorded_config(out)
+    if recorded is not None and recorded != _as_json(cfg):
+        diff = config_differences(recorded, _as_json(cfg))
+        raise ValueError(f"{out} holds a quickstart run with other settings ({'; '.join(diff[:4])}"
+                         f"{'; ...' if len(diff) > 4 else ''}); use a new --out folder, or the "
+                         "same settings to resume it")
     root = ResultsDir(out)
     root.write_config(cfg, study="quickstart")
-    timings: dict[str, float] = {}
+    timings = _stage_timings(out)
     prep = prepare(cfg, out, log, timings)
 
     rows: list[dict] = []
@@ -256,7 +263,7 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     ev.write_table("episodes", rows)
     ev.write_table("aggregate", agg)
     plot_comparison(agg, ev.figure_path("comparison"))
-    root.write_summary({**timings, "total_s": sum(timings.values())})
+    root.write_summary({**timings, "total_s": sum(timings.values())})  # each stage's own run
     log("\n" + format_table(agg))
     log(format_cover(json.loads((out / "vae_cover.json").read_text())))
     return agg
@@ -333,6 +340,16 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seed: i
     if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated
         evaluator(fit.policy, epochs)
     return evaluator.rows
+
+
+def _stage_timings(out: Path) -> dict[str, float]:
+    """The stage timings (``*_s``) of an earlier run into ``out`` (summary.json), so a resumed run
+    keeps the time of each stage where it actually ran; {} for a new folder."""
+    path = out / "summary.json"
+    if not path.exists():
+        return {}
+    return {k: v for k, v in json.loads(path.read_text()).items()
+            if k.endswith("_s") and k != "total_s"}
 
 
 def _as_json(cfg) -> dict:

@@ -267,3 +267,35 @@ def test_every_flag_has_its_help():
                                  and a.dest.rsplit(".", 1)[-1] not in undocumented)]
     assert missing == []
 
+
+
+def test_a_quickstart_folder_of_other_settings_is_refused_before_any_work(tmp_path):
+    """Issue 13 item 1: rerunning into a finished folder with a changed setting refuses, naming
+    the setting, instead of reusing the old stages under a rewritten config.json."""
+    import dataclasses
+
+    from dexjax.pipeline import quickstart_config, run_quickstart
+    from dexjax.results import ResultsDir
+
+    cfg = quickstart_config("tiny")
+    ResultsDir(tmp_path).write_config(cfg, study="quickstart")
+    before = (tmp_path / "config.json").read_text()
+    gen = dataclasses.replace(cfg.prior.gen, num_sequences=48)
+    changed = dataclasses.replace(cfg, prior=dataclasses.replace(cfg.prior, gen=gen))
+    with pytest.raises(ValueError, match=r"other settings \(prior.gen.num_sequences: "
+                                         r"checkpoint 24 != requested 48"):
+        run_quickstart(changed, tmp_path, log=lambda _: None)
+    assert (tmp_path / "config.json").read_text() == before  # the record is not rewritten
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]  # nothing was made
+
+
+def test_a_resumed_quickstart_keeps_each_stages_own_timing(tmp_path):
+    """summary.json of a resumed run: a stage skipped now keeps the time of the run that did it."""
+    import json
+
+    from dexjax.pipeline import _stage_timings
+
+    assert _stage_timings(tmp_path) == {}
+    (tmp_path / "summary.json").write_text(json.dumps({"prior_s": 12.5, "vae_s": 70.0,
+                                                       "total_s": 82.5}))
+    assert _stage_timings(tmp_path) == {"prior_s": 12.5, "vae_s": 70.0}
