@@ -29,8 +29,7 @@ def register(subparsers) -> None:
     add_config_flags(t, TrainConfig)
     t.set_defaults(func=_train)
     a = sub.add_parser("analyze", help="sliding-window latents, PCA and chained reconstruction")
-    a.add_argument("--vae", required=True, type=existing_path,
-                   help="results folder of `dexjax vae train`")
+    _add_vae_flag(a)
     a.add_argument("--trajectory", required=True, type=existing_path,
                    help="a Trajectory file (e.g. dexjax retarget)")
     a.add_argument("--out", required=True, type=output_folder,
@@ -43,8 +42,7 @@ def register(subparsers) -> None:
     a.set_defaults(func=_analyze)
     c = sub.add_parser("cover", help="decoder floor (best z per chunk) and decoded open-loop "
                                      "replay of the validated demos, with the prior's coverage")
-    c.add_argument("--vae", required=True, type=existing_path,
-                   help="results folder of `dexjax vae train`")
+    _add_vae_flag(c)
     c.add_argument("--demos", required=True, type=existing_path,
                    help="demos folder (dexjax demos make)")
     c.add_argument("--prior", default=None, type=existing_path,
@@ -52,6 +50,12 @@ def register(subparsers) -> None:
     c.add_argument("--out", required=True, type=output_file, help="the JSON report to write")
     add_config_flags(c, CoverConfig)
     c.set_defaults(func=_cover)
+
+
+def _add_vae_flag(parser: argparse.ArgumentParser) -> None:
+    """--vae: the trained VAE a sub-command reads."""
+    parser.add_argument("--vae", required=True, type=existing_path,
+                        help="results folder of `dexjax vae train`")
 
 
 def _train(args: argparse.Namespace) -> int:
