@@ -388,6 +388,43 @@ def test_time_outliers_flag_corrupt_times_not_gaps():
                                   [True, True, False, False, True])
 
 
+_STREAM = [gl.encode_packet(i / 60, *_frame(i / 60, seed=i)[1:]) for i in range(12)]
+
+
+@settings(max_examples=25, deadline=None, database=None)
+@given(st.integers(0, len(_STREAM) - 2),
+       st.one_of(st.just(1e9), st.floats(2.3, 1e10), st.floats(-1e10, -1.01)))
+def test_stream_one_absurd_timestamp_does_not_poison_the_clock(after, t_bad):
+    # 12 frames at 60 Hz, received in real time; one datagram with an absurd scene timestamp
+    # after frame `after`. Its time is > 1 s + the stream's 0.18 s from any good frame's.
+    _, world, quat = _frame(0.5, seed=7)
+    stream = [(i / 60 + 1000.0, pkt) for i, pkt in enumerate(_STREAM)]
+    stream.insert(after + 1, (stream[after][0] + 1e-3, gl.encode_packet(t_bad, world, quat)))
+    parser = gl.GloveParser()
+    got = [parser.feed(pkt, recv_time=recv) for recv, pkt in stream]
+    assert [s.t for s in got if s is not None] == [i / 60 for i in range(len(_STREAM))]
+    assert got[after + 1] is None
+    assert parser.stats.time_jump == 1 and parser.stats.skipped == 1
+
+
+def test_stream_clock_restarts_after_consecutive_agreeing_jumps():
+    _, world, quat = _frame(0.5, seed=7)
+    parser = gl.GloveParser()
+    # The first datagram is the outlier: nothing to compare it with, so it is accepted; the good
+    # stream is then a time jump until RESYNC_SAMPLES (3) agreeing samples restart the clock.
+    times = [1e9, 0.0, 1 / 60, 2 / 60, 3 / 60]
+    got = [parser.feed(gl.encode_packet(t, world, quat), recv_time=100.0 + i / 60)
+           for i, t in enumerate(times)]
+    assert [s is not None for s in got] == [True, False, False, True, True]
+    assert parser.stats.time_jump == 2
+    # A long pause: the scene clock moves with the receive clock, so it is no jump.
+    assert parser.feed(gl.encode_packet(600.0, world, quat), recv_time=700.0) is not None
+    assert gl.time_step(0.5, 0.0) is None and gl.time_step(0.0, 1.0) == "out_of_order"
+    assert gl.time_step(-1.5, 0.0) == "time_jump" and gl.time_step(3.1, 2.0) == "time_jump"
+    with pytest.raises(ValueError, match="max_jump_s = 0"):
+        gl.GloveParser(max_jump_s=0)
+
+
 # --------------------------------------------------------------------------------------------
 # Fuzz: nothing a datagram holds raises anything but PacketError, and every one is counted
 

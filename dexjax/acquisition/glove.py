@@ -27,8 +27,10 @@ one warning saying what to install) where it is not. Nothing a datagram holds ca
 reader (the port may be open to the network): a payload over ``MAX_PAYLOAD_BYTES`` (after
 inflating) or nested deeper than ``MAX_JSON_DEPTH`` is rejected before JSON parsing;
 numbers must be finite and within ``MAX_ABS_POSITION_M`` / ``MAX_ABS_TIMESTAMP_S``; malformed
-packets (not UTF-8 JSON, missing bones) and out-of-order or repeated timestamps are skipped.
-Every rejected datagram is counted under its reason in PacketStats.
+packets (not UTF-8 JSON, missing bones) and out-of-order or repeated timestamps are skipped, and
+so is a timestamp that jumps away from the stream's clock (``time_step``): one absurd timestamp
+never becomes the time later frames are compared with. Every rejected datagram is counted under
+its reason in PacketStats.
 
 Recording file (``.jsonl``): a header line ``{"format": "dexjax-glove", "version": 1, ...}``,
 then one line per sample ``{"t": seconds, "kp": [[x, y, z] * 21], "hand_pos": [3],
@@ -63,7 +65,8 @@ MAX_PAYLOAD_BYTES = 1 << 20  # a Studio frame of several actors is tens of kB
 MAX_JSON_DEPTH = 32  # Rokoko v3 nests 7 levels (root, scene, actors, actor, body, bone, position)
 MAX_ABS_POSITION_M = 1e3  # studio positions, metres
 MAX_ABS_TIMESTAMP_S = 1e10  # scene timestamps, seconds (~300 years)
-MAX_TIME_JUMP_S = 1.0  # recording files: farthest a sample's time may be from its neighbours'
+MAX_TIME_JUMP_S = 1.0  # farthest a sample's time may be from its neighbours' (files, stream)
+RESYNC_SAMPLES = 3  # stream: this many consecutive jumped samples that agree are a new clock
 # A JSON string (escapes included); an unterminated one runs to the end, so matching is linear.
 _JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"?', re.DOTALL)
 _DEPTH_STEP = np.zeros(256, np.int64)  # byte -> change of nesting depth
@@ -153,11 +156,13 @@ class PacketStats:
     limit), ``malformed`` (not UTF-8 JSON, wrong structure, a non-number), ``bad_number``
     (non-finite or out of range), ``no_hand`` (no actor with the configured hand),
     ``compressed_unsupported`` (lz4 without the lz4 package), ``out_of_order`` (timestamp not
-    after the last accepted one).
+    after the last accepted one), ``time_jump`` (timestamp too far from the stream's clock,
+    ``time_step``).
     """
 
     REASONS: ClassVar[tuple[str, ...]] = ("oversized", "too_deep", "malformed", "bad_number",
-                                          "no_hand", "compressed_unsupported", "out_of_order")
+                                          "no_hand", "compressed_unsupported", "out_of_order",
+                                          "time_jump")
 
     received: int = 0
     accepted: int = 0
@@ -168,6 +173,7 @@ class PacketStats:
     no_hand: int = 0
     compressed_unsupported: int = 0
     out_of_order: int = 0
+    time_jump: int = 0
 
     @property
     def skipped(self) -> int:
@@ -307,17 +313,68 @@ def packet_to_sample(packet: dict, cfg: GloveConfig, recv_time: float) -> GloveS
     return GloveSample(t, kp, pos[0], quat)
 
 
-class GloveParser:
-    """Stateful datagram parser: decodes, rejects out-of-order frames, keeps the counts."""
+def time_step(dt: float, elapsed: float, max_jump_s: float = MAX_TIME_JUMP_S) -> str | None:
+    """Whether a stream sample's time follows the last accepted one: None when it does, else the
+    PacketStats reason.
 
-    def __init__(self, cfg: GloveConfig = GloveConfig()):
+    Args:
+        dt: its time minus the last accepted sample's, seconds.
+        elapsed: receive time since the last accepted sample, seconds (the scene clock cannot
+            run ahead of it by more than ``max_jump_s``, however long the stream paused).
+        max_jump_s: tolerance, seconds.
+
+    Returns:
+        None for 0 < dt <= elapsed + max_jump_s; ``"out_of_order"`` for a repeated or slightly
+        late time (-max_jump_s <= dt <= 0); ``"time_jump"`` otherwise.
+    """
+    if 0 < dt <= elapsed + max_jump_s:
+        return None
+    return "out_of_order" if -max_jump_s <= dt <= 0 else "time_jump"
+
+
+class GloveParser:
+    """Stateful datagram parser: decodes, rejects out-of-order and jumped frames, keeps the counts.
+
+    The clock (the last accepted sample's time and receive time) moves only with an accepted
+    sample. A sample that jumps away from it (``time_step``) is rejected; ``resync`` such samples
+    in a row that follow one another (a Studio restart, or a first datagram that was the outlier)
+    become the new clock, and the last of them is accepted.
+    """
+
+    def __init__(self, cfg: GloveConfig = GloveConfig(), max_jump_s: float = MAX_TIME_JUMP_S,
+                 resync: int = RESYNC_SAMPLES):
+        if not max_jump_s > 0 or resync < 1:
+            raise ValueError(f"max_jump_s = {max_jump_s}, resync = {resync}; expected a positive "
+                             "tolerance in seconds and at least 1 sample")
         self.cfg = cfg
+        self.max_jump_s = max_jump_s
+        self.resync = resync
         self.stats = PacketStats()
-        self._last_t = -math.inf
+        self._clock: tuple[float, float] | None = None  # (t, recv_time) last accepted
+        self._jumped: list[tuple[float, float]] = []  # consecutive jumped samples that agree
         self._warned = False
 
+    def _check_time(self, t: float, recv_time: float) -> str | None:
+        """None to accept a sample at time ``t`` received at ``recv_time`` (seconds, moving the
+        clock), else the reason it is rejected."""
+        if self._clock is not None:
+            reason = time_step(t - self._clock[0], recv_time - self._clock[1], self.max_jump_s)
+            if reason == "out_of_order":
+                return reason
+            if reason == "time_jump":
+                if self._jumped and time_step(t - self._jumped[-1][0],
+                                              recv_time - self._jumped[-1][1],
+                                              self.max_jump_s) is not None:
+                    self._jumped = []
+                self._jumped.append((t, recv_time))
+                if len(self._jumped) < self.resync:
+                    return reason
+        self._clock, self._jumped = (t, recv_time), []
+        return None
+
     def feed(self, data: bytes, recv_time: float | None = None) -> GloveSample | None:
-        """One datagram -> a sample, or None (and a count) when it is skipped."""
+        """One datagram received at ``recv_time`` (seconds, monotonic; now by default) -> a
+        sample, or None (and a count) when it is skipped."""
         self.stats.received += 1
         recv_time = time.monotonic() if recv_time is None else recv_time
         try:
@@ -330,10 +387,10 @@ class GloveParser:
                               "Studio Live's custom target", RuntimeWarning, stacklevel=2)
                 self._warned = True
             return None
-        if sample.t <= self._last_t:
-            self.stats.count("out_of_order")
+        reason = self._check_time(sample.t, recv_time)
+        if reason is not None:
+            self.stats.count(reason)
             return None
-        self._last_t = sample.t
         self.stats.accepted += 1
         return sample
 
