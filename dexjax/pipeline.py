@@ -29,7 +29,7 @@ from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
-from dexjax.results import ResultsDir
+from dexjax.results import ResultsDir, atomic_write_text, savefig
 from dexjax.sim.demos import DemosConfig, load_demos, make_demos, plot_demos, task_config
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy import PolicyTrainConfig, train_policy
@@ -209,7 +209,7 @@ def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: Quickst
 
     cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances)
     report = cover_report(prior_dir, load_vae(vae_dir), demos, env_cfg, cover_cfg)
-    path.write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(report, indent=2) + "\n")
     return report
 
 
@@ -312,7 +312,7 @@ def plot_comparison(agg: list[dict], path: Path) -> Path | None:
     ax.set_ylabel("final distance to goal (cm)")
     ax.set_title("latent vs direct policy, 95% bootstrap CI")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    savefig(fig, path, dpi=120)
     plt.close(fig)
     return path
 

@@ -88,6 +88,36 @@ def atomic_open(path: str | Path, mode: str = "w", newline: str | None = None) -
         raise
 
 
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Write ``path`` atomically through a library that opens files itself (matplotlib's
+    savefig, cv2.imwrite, cv2.VideoWriter, cv2.FileStorage): yields a temporary path beside it
+    that keeps its suffix (``.<stem>.<random>.tmp<suffix>``, so the format chosen by the suffix
+    is the same); on a clean exit the file written there is fsynced and renamed onto ``path``
+    (os.replace). On an exception the temporary file is removed and ``path`` keeps its previous
+    content (or stays absent). Raises FileNotFoundError when nothing was written there."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        yield tmp
+        if not tmp.is_file():
+            raise FileNotFoundError(f"atomic_path: nothing was written to {tmp} for {path}")
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def savefig(fig: Any, path: str | Path, **kwargs: Any) -> Path:
+    """``fig.savefig(path, **kwargs)`` atomically (``atomic_path``). Returns the path."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, **kwargs)
+    return Path(path)
+
+
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (``atomic_open``). Returns the path."""
     with atomic_open(path) as fh:

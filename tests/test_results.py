@@ -68,3 +68,52 @@ def test_results_dir_files_survive_a_crash(tmp_path, monkeypatch):
     assert json.loads(summary.read_text()) == {"step": 40}
     assert sorted(p.name for p in tmp_path.rglob("*")) == [
         "config.json", "metrics.csv", "summary.json", "tables"]
+
+
+def _half_savez(fh, **_arrays):
+    """np.savez that dies after writing the start of the archive."""
+    fh.write(b"PK\x03\x04 half an archive")
+    _crash()
+
+
+def test_interrupted_rollout_and_figure_writes_leave_no_partial_file(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from dexjax.evaluate import backends
+    from dexjax.results import savefig
+
+    args = (np.zeros((3, 25)), np.zeros(3), np.zeros(25), 0,
+            {"success": True, "final_dist": 0.01}, "latent", 1.0, 0)
+    rollout = backends.save_rollout(tmp_path / "r" / "latent_ep0.npz", *args)
+    with monkeypatch.context() as m:
+        m.setattr(np, "savez", _half_savez)
+        with pytest.raises(_Crash):
+            backends.save_rollout(rollout, *args)
+        with pytest.raises(_Crash):
+            backends.save_rollout(tmp_path / "r" / "latent_ep1.npz", *args)
+    with np.load(rollout) as z:
+        assert z["actions"].shape == (3, 25) and float(z["final_distance_m"]) == 0.01
+    assert [p.name for p in rollout.parent.iterdir()] == ["latent_ep0.npz"]
+
+    fig = plt.figure(figsize=(1, 1))
+    png = savefig(fig, tmp_path / "f" / "a.png", dpi=20)
+    plt.close(fig)
+    whole = png.read_bytes()
+    assert whole.startswith(b"\x89PNG")  # the format chosen by the suffix
+
+    class HalfFigure:
+        def savefig(self, path, **_kwargs):
+            assert path.suffix == ".png" and path.parent == png.parent
+            path.write_bytes(whole[:10])
+            _crash()
+
+    with pytest.raises(_Crash):
+        savefig(HalfFigure(), png)
+    assert png.read_bytes() == whole and list(png.parent.iterdir()) == [png]
+    with pytest.raises(FileNotFoundError, match="nothing was written"):
+        savefig(type("NoFigure", (), {"savefig": lambda self, path: None})(), png)
+    assert png.read_bytes() == whole and list(png.parent.iterdir()) == [png]

@@ -25,6 +25,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dexjax.results import atomic_path, atomic_write_text
+
 DICTIONARY = cv2.aruco.DICT_APRILTAG_36h11
 _REFINE = {
     "none": cv2.aruco.CORNER_REFINE_NONE,
@@ -183,22 +185,21 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
 
 
 def save_intrinsics(path: str | Path, intr: CameraIntrinsics) -> Path:
-    """Write intrinsics as OpenCV YAML/XML (cv2.FileStorage) or JSON, by the suffix."""
+    """Write intrinsics as OpenCV YAML/XML (cv2.FileStorage) or JSON, by the suffix, atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".json":
         data = {"image_width": intr.width, "image_height": intr.height,
                 "camera_matrix": {"rows": 3, "cols": 3, "data": intr.k.ravel().tolist()},
                 "distortion_coefficients": {"rows": 1, "cols": len(intr.dist),
                                             "data": list(intr.dist)}}
-        path.write_text(json.dumps(data, indent=2) + "\n")
-        return path
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    fs.write("image_width", intr.width)
-    fs.write("image_height", intr.height)
-    fs.write("camera_matrix", intr.k)
-    fs.write("distortion_coefficients", intr.d.reshape(1, -1))
-    fs.release()
+        return atomic_write_text(path, json.dumps(data, indent=2) + "\n")
+    with atomic_path(path) as tmp:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", intr.width)
+        fs.write("image_height", intr.height)
+        fs.write("camera_matrix", intr.k)
+        fs.write("distortion_coefficients", intr.d.reshape(1, -1))
+        fs.release()
     return path
 
 

@@ -56,6 +56,8 @@ from typing import ClassVar, Iterable, Iterator
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dexjax.results import atomic_path
+
 FINGER_NAMES = ("Thumb", "Index", "Middle", "Ring", "Little")
 SEGMENTS = ("Proximal", "Medial", "Distal", "Tip")
 BONES = ("Hand",) + tuple(f + s for f in FINGER_NAMES for s in SEGMENTS)  # 21, MANO order
@@ -544,8 +546,8 @@ class RecordingWriter:
 
 
 def save_recording(path: str | Path, rec: GloveRecording) -> Path:
-    """Write a whole GloveRecording as .jsonl."""
-    with RecordingWriter(path, rec.meta) as w:
+    """Write a whole GloveRecording as .jsonl, atomically (dexjax.results.atomic_path)."""
+    with atomic_path(path) as tmp, RecordingWriter(tmp, rec.meta) as w:
         for s in rec.samples():
             w.write(s)
     return Path(path)

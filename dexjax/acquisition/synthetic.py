@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from dexjax.acquisition import apriltag as at
 from dexjax.acquisition import glove as gl
 from dexjax.configs import save_json
+from dexjax.results import atomic_open, atomic_path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,27 +318,32 @@ def render_frames(cfg: SyntheticConfig, truth: GroundTruth, layout: at.TagLayout
 
 
 def write_video(path: str | Path, frames, fps: float, quality: int = 95) -> Path:
-    """Write BGR frames as an MJPG .avi, or as numbered PNGs when ``path`` has no suffix."""
+    """Write BGR frames as an MJPG .avi, or as numbered PNGs when ``path`` has no suffix; each
+    file atomically (dexjax.results.atomic_path). Raises ValueError on no frames."""
     path = Path(path)
     if path.suffix == "":
         path.mkdir(parents=True, exist_ok=True)
         for i, fr in enumerate(frames):
-            cv2.imwrite(str(path / f"{i:06d}.png"), fr)
+            with atomic_path(path / f"{i:06d}.png") as tmp:
+                if not cv2.imwrite(str(tmp), fr):
+                    raise OSError(f"could not write {path / f'{i:06d}.png'}")
         return path
-    path.parent.mkdir(parents=True, exist_ok=True)
     writer = None
-    try:
-        for fr in frames:
-            if writer is None:
-                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps,
-                                         (fr.shape[1], fr.shape[0]), True)
-                if not writer.isOpened():
-                    raise RuntimeError(f"cv2.VideoWriter cannot write MJPG to {path}")
-                writer.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)
-            writer.write(fr)
-    finally:
-        if writer is not None:
-            writer.release()
+    with atomic_path(path) as tmp:
+        try:
+            for fr in frames:
+                if writer is None:
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"MJPG"), fps,
+                                             (fr.shape[1], fr.shape[0]), True)
+                    if not writer.isOpened():
+                        raise RuntimeError(f"cv2.VideoWriter cannot write MJPG to {path}")
+                    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, quality)
+                writer.write(fr)
+        finally:
+            if writer is not None:
+                writer.release()
+        if writer is None:
+            raise ValueError(f"write_video {path}: no frames; expected at least one")
     return path
 
 
@@ -379,7 +385,8 @@ def save_truth(path: str | Path, truth: GroundTruth) -> Path:
     for i in truth.cam_tag:
         arrays[f"cam_tag_{i}"] = truth.cam_tag[i]
         arrays[f"visible_{i}"] = truth.visible[i]
-    np.savez(path, **arrays)
+    with atomic_open(path, "wb") as fh:
+        np.savez(fh, **arrays)
     return Path(path)
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from dexjax.data.windows import gather_windows
 from dexjax.models.vae import VAEConfig, decode_fn, encode_fn
+from dexjax.results import savefig
 
 
 def _windows(x: jax.Array, n: int) -> jax.Array:
@@ -170,9 +171,7 @@ def plot_latent_analysis(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    path = savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
 

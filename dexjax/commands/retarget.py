@@ -37,6 +37,7 @@ import numpy as np
 from dexjax.commands import add_config_flags, output_file, output_folder
 from dexjax.configs import UsageError, dataclass_from_args
 from dexjax.data.containers import HandMotion, Trajectory, load, save
+from dexjax.results import atomic_open
 from dexjax.retarget.config import RetargetConfig
 
 
@@ -172,8 +173,7 @@ def write_output(out: Path, trajs: list[Trajectory], names: list[str]) -> list[P
         arrays = {f"{i}/{k}": v for i, t in enumerate(trajs) for k, v in _arrays(t).items()}
         arrays["names"] = np.asarray(names)
         arrays["meta"] = np.asarray(json.dumps([t.meta for t in trajs]))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "wb") as fh:
+    with atomic_open(out, "wb") as fh:
         np.savez(fh, **arrays)
     return [out]
 

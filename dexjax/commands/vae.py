@@ -10,6 +10,7 @@ from pathlib import Path
 
 from dexjax.commands import add_config_flags, existing_path, output_file, output_folder
 from dexjax.configs import UsageError, dataclass_from_args, from_dict
+from dexjax.results import atomic_write_text
 
 
 def register(subparsers) -> None:
@@ -105,6 +106,6 @@ def _cover(args: argparse.Namespace) -> int:
                                  chunk_frame=vae.cfg.chunk_frame, latent_dim=vae.cfg.latent_dim)
     report = cover_report(prior, vae, demos, task_config(index),
                           dataclasses.replace(cfg, policy=policy))
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_text(out, json.dumps(report, indent=2) + "\n")
     print(format_cover(report))
     return 0

@@ -23,7 +23,7 @@ from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import rollout, rollout_python
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
-from dexjax.results import atomic_write_text
+from dexjax.results import atomic_open, atomic_write_text
 from dexjax.spaces import chunk_to_world, object_features
 
 BACKENDS = ("mjx", "c")
@@ -214,12 +214,13 @@ def evaluate_c(
 
 def save_rollout(path: Path, actions: np.ndarray, cube_pos: np.ndarray, start: np.ndarray,
                  seed: int, metrics: dict, policy: str, noise: float, episode: int) -> Path:
-    """One C-MuJoCo episode as the rollout viewer reads it (dexjax.analysis.rollouts)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, actions=np.asarray(actions, np.float32), cube_pos=cube_pos, start=start,
-             seed=seed, success=bool(metrics["success"]),
-             final_distance_m=float(metrics["final_dist"]), policy=policy, noise_scale=noise,
-             episode=episode, fps=30.0)
+    """One C-MuJoCo episode as the rollout viewer reads it (dexjax.analysis.rollouts), written
+    atomically (dexjax.results.atomic_open)."""
+    with atomic_open(path, "wb") as fh:
+        np.savez(fh, actions=np.asarray(actions, np.float32), cube_pos=cube_pos, start=start,
+                 seed=seed, success=bool(metrics["success"]),
+                 final_distance_m=float(metrics["final_dist"]), policy=policy,
+                 noise_scale=noise, episode=episode, fps=30.0)
     return path
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from dexjax import spaces
 from dexjax.hand import model as hand_model
+from dexjax.results import atomic_path
 from dexjax.sim import scripted
 
 POSES: tuple[str, ...] = ("grasp", "open")
@@ -166,13 +167,13 @@ def render_rgb(m: mujoco.MjModel, d: mujoco.MjData, cfg: RenderConfig) -> np.nda
 
 
 def save_png(path: str | Path, rgb: np.ndarray) -> Path:
-    """Write an [H, W, 3] uint8 RGB image as PNG (OpenCV); returns the path."""
+    """Write an [H, W, 3] uint8 RGB image as PNG (OpenCV), atomically; returns the path."""
     import cv2
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
-        raise OSError(f"could not write {path}")
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
+            raise OSError(f"could not write {path}")
     return path
 
 

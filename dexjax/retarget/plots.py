@@ -17,6 +17,7 @@ import numpy as np
 
 from dexjax.data.containers import HandMotion, Trajectory
 from dexjax.hand.kinematics import forward_kinematics, load_hand
+from dexjax.results import savefig
 from dexjax.retarget.config import RetargetConfig
 from dexjax.retarget.mapping import finger_targets, hand_frame
 from dexjax.retarget.pipeline import prepare_motion, robot_reference
@@ -84,9 +85,7 @@ def plot_strip(
             title += f"\nmax tip err {1e3 * float(np.max(residual[t])):.1f} mm"
         _draw_hand(ax, robot_kp[t], title, None if targets is None else targets[t])
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    path = savefig(fig, path)
     plt.close(fig)
     return path
 

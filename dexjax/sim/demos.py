@@ -41,7 +41,7 @@ import numpy as np
 
 from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
-from dexjax.results import atomic_write_text
+from dexjax.results import atomic_write_text, savefig
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import DemonstratorConfig, demonstrate, record_object_track
 from dexjax.sim.task import EnvConfig
@@ -396,8 +396,6 @@ def plot_demos(directory: str | Path, path: str | Path, joints=PLOT_JOINTS) -> P
     fig.suptitle(f"{index['num_demos']} demos, {index['num_passed']} passed validation "
                  f"(failed dashed)")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    path = savefig(fig, path, dpi=110)
     plt.close(fig)
     return path
