@@ -45,6 +45,8 @@ class VAEConfig:
             evaluate.cover: lifted 100%, within 3 cm 90%, against 75% and 45% at 1e-3) but its
             latent space is too irregular for the policy to regress (latent policy loss 0.145 vs
             0.020; the cube lifted in 6% of clean episodes against 78%). 1e-3 is kept.
+        kl_warmup: training steps over which the KL weight ramps linearly from 0 to ``gamma``
+            (0: the full weight from the first step).
         action_dim: A, size of one frame (25 for the Faive-like hand).
         chunk_frame: how chunks hold the wrist (dexjax.spaces.CHUNK_FRAMES): "anchor" (relative
             to the pose before the chunk's first frame) or "absolute" (world; the paper).
