@@ -19,7 +19,8 @@ from pathlib import Path
 from dexjax.configs import UsageError
 from dexjax.gl import set_default_gl_backend
 
-COMMANDS = ("quickstart", "render", "retarget", "prior", "vae", "demos", "record", "evaluate")
+COMMANDS = ("quickstart", "render", "retarget", "prior", "vae", "demos", "record", "evaluate",
+            "lerobot")  # modules; lerobot.py adds `export` and `import`
 
 
 class Parser(argparse.ArgumentParser):

@@ -1,0 +1,187 @@
+"""LeRobotDataset v3.0 out and in (dexjax.data.lerobot, `dexjax export / import lerobot`).
+
+The demos are real physics: the scripted grasp replayed in C MuJoCo (states and object track
+measured before each action), written as a `dexjax demos make` folder. The export is read back
+with pyarrow (CI) and with LeRobot's own loader where lerobot is installed."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dexjax.cli import main
+from dexjax.configs import to_dict
+from dexjax.data import lerobot as lr
+from dexjax.data.containers import Demo
+from dexjax.sim.demos import load_demos, write_dataset
+
+pa = pytest.importorskip("pyarrow", reason="pyarrow is in the test extra: pip install -e .[test]")
+pq = pytest.importorskip("pyarrow.parquet")
+
+CUBES = ((0.0, 0.0), (0.01, -0.01))
+
+
+@pytest.fixture(scope="module")
+def demos_dir(tmp_path_factory):
+    """A demos folder of three demos all marked passed: two scripted grasps (the cube lifted and
+    held) and the first 40 actions of one (the cube never lifted, which import's validation must
+    catch)."""
+    from dexjax.sim import scripted
+    from dexjax.sim.cenv import CEnv
+    from dexjax.sim.task import EnvConfig
+
+    env = CEnv(EnvConfig())
+    out = tmp_path_factory.mktemp("demos")
+    files, records = {}, []
+    cubes = [np.array([x, y, 0.05]) for x, y in CUBES]
+    grasps = [(np.asarray(scripted.scripted_grasp(c)), c) for c in cubes]
+    for i, (actions, cube) in enumerate([*grasps, (grasps[0][0][:40], cubes[0])]):
+        robot, obj, _ = env.replay(actions, cube_pos=cube, start=actions[0])
+        name = f"demo_{i:03d}"
+        files[f"{name}.npz"] = Demo(actions, robot, obj, 30.0, meta={"name": name})
+        records.append({"name": name, "file": f"{name}.npz", "passed": True, "success": i < 2,
+                        "final_dist_goal": 0.01 * (i + 1)})
+    write_dataset(out, files, {"fps": 30.0, "task": to_dict(EnvConfig()), "demos": records})
+    return out
+
+
+@pytest.fixture(scope="module")
+def exported(demos_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("lerobot") / "ds"
+    assert main(["export", "lerobot", "--demos", str(demos_dir), "--out", str(out),
+                 "--no-video"]) == 0
+    return out
+
+
+def test_the_export_is_a_v3_dataset_read_back_with_pyarrow(demos_dir, exported):
+    demos, _ = load_demos(demos_dir)
+    lengths = [d.num_frames for d in demos]
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0" and info["fps"] == 30
+    assert info["total_episodes"] == 3 and info["total_frames"] == sum(lengths)
+    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    assert info["chunks_size"] == 1000 and info["video_path"] is None
+    feats = info["features"]
+    assert feats["action"]["shape"] == [25] and feats["observation.object_pose"]["shape"] == [7]
+    names = feats["observation.state"]["names"]
+    assert names[0] == "thumb_cmc_rad" and names[16:19] == ["wrist_x_m", "wrist_y_m", "wrist_z_m"]
+    assert names[19] == "wrist_rot6d_r00" and feats["action"]["names"] == names
+
+    data = pq.read_table(exported / "data" / "chunk-000" / "file-000.parquet")
+    assert data.schema.field("action").type == pa.list_(pa.float32(), 25)
+    ep = np.asarray(data.column("episode_index"))
+    frame = np.asarray(data.column("frame_index"))
+    np.testing.assert_array_equal(np.asarray(data.column("index")), np.arange(sum(lengths)))
+    np.testing.assert_array_equal(np.bincount(ep), lengths)
+    np.testing.assert_allclose(np.asarray(data.column("timestamp")), frame / 30.0, atol=1e-6)
+    action = np.asarray(data.column("action").combine_chunks().flatten()).reshape(-1, 25)
+    state = np.asarray(data.column("observation.state").combine_chunks().flatten())
+    episodes = pq.read_table(exported / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    starts = np.asarray(episodes.column("dataset_from_index"))
+    ends = np.asarray(episodes.column("dataset_to_index"))
+    np.testing.assert_array_equal(ends - starts, lengths)
+    np.testing.assert_array_equal(starts, np.concatenate([[0], np.cumsum(lengths)[:-1]]))
+    assert episodes.column("dexjax/name").to_pylist() == [d.meta["name"] for d in demos]
+    for d, lo, hi in zip(demos, starts, ends):
+        np.testing.assert_array_equal(action[lo], np.float32(d.actions[0]))
+        np.testing.assert_array_equal(action[hi - 1], np.float32(d.actions[-1]))
+        np.testing.assert_array_equal(frame[lo:hi], np.arange(hi - lo))
+    np.testing.assert_array_equal(state.reshape(-1, 25),
+                                  np.float32(np.concatenate([d.robot_state for d in demos])))
+    tasks = pq.read_table(exported / "meta" / "tasks.parquet")
+    assert tasks.column("__index_level_0__").to_pylist() == [lr.TASK]
+    assert tasks.column("task_index").to_pylist() == [0]
+    stats = json.loads((exported / "meta" / "stats.json").read_text())
+    all_actions = np.float32(np.concatenate([d.actions for d in demos])).astype(float)
+    np.testing.assert_allclose(stats["action"]["mean"], all_actions.mean(0), rtol=1e-9)
+    np.testing.assert_allclose(stats["action"]["std"], all_actions.std(0), rtol=1e-9)
+    assert stats["action"]["count"] == [sum(lengths)]
+    assert stats["observation.object_pose"]["min"] == pytest.approx(
+        np.float32(np.concatenate([d.object_pose for d in demos])).min(0).tolist())
+
+
+def test_export_import_round_trip_gives_the_same_demos(demos_dir, exported, tmp_path, capsys):
+    assert main(["import", "lerobot", str(exported), "--out", str(tmp_path / "back")]) == 0
+    ours, _ = load_demos(demos_dir)
+    back, index = load_demos(tmp_path / "back", include_failed=True)
+    assert [d.meta["name"] for d in back] == [d.meta["name"] for d in ours]
+    for a, b in zip(ours, back):
+        assert b.fps == a.fps == 30.0
+        for field in ("actions", "robot_state", "object_pose"):  # float32, LeRobot's convention
+            np.testing.assert_array_equal(getattr(b, field), np.float32(getattr(a, field)))
+    # the same validation as `dexjax demos make`: the truncated demo never lifts the cube
+    assert index["passed"] == ["demo_000", "demo_001"]
+    assert index["failed"] == [{"name": "demo_002", "reason": "cube not lifted"}]
+    np.testing.assert_allclose(index["goal"],
+                               np.mean([np.float32(d.object_pose[-1, :3]) for d in ours[:2]], 0))
+    assert index["source"]["preprocessed"] is False
+    assert "2/3 passed validation" in capsys.readouterr().out
+
+
+def write_info(root, change):
+    info = json.loads((root / "meta" / "info.json").read_text())
+    change(info["features"])
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda f: f.pop("observation.object_pose"),
+     "feature 'observation.object_pose' is missing; expected float \\[7\\]"),
+    (lambda f: f["action"].update(shape=[24]), "feature 'action' has shape \\[24\\]; expected \\[25\\]"),
+    (lambda f: f["observation.state"]["names"].__setitem__(16, "wrist_x_mm"),
+     "feature 'observation.state' entry 16 is named 'wrist_x_mm'; expected 'wrist_x_m'"),
+])
+def test_another_layout_is_refused_naming_the_feature(exported, tmp_path, change, message):
+    import shutil
+
+    root = tmp_path / "other"
+    shutil.copytree(exported, root)
+    write_info(root, change)
+    with pytest.raises(ValueError, match=message):
+        lr.import_lerobot(root, tmp_path / "out", log=lambda s: None)
+    assert not (tmp_path / "out" / "index.json").exists()
+
+
+def test_another_rate_needs_preprocess(exported, tmp_path, capsys):
+    import shutil
+
+    root = tmp_path / "rate"
+    shutil.copytree(exported, root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    (root / "meta" / "info.json").write_text(json.dumps({**info, "fps": 25}))
+    assert main(["import", "lerobot", str(root), "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert "fps is 25; expected the control rate 30" in err and "--preprocess" in err
+
+
+def test_lerobots_own_loader_reads_our_export(demos_dir, tmp_path):
+    """LeRobot's LeRobotDataset(repo_id, root=DIR) reads the export (with its video where a
+    renderer runs here): frames, episode boundaries, fps, first and last action of each
+    episode."""
+    pytest.importorskip("lerobot", reason="lerobot is not installed (pip install 'lerobot==0.4.*'"
+                        " in a separate environment, with dexjax[test]; it pulls in torch)")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from dexjax.analysis.video import VideoConfig, video_unavailable
+
+    video = VideoConfig(width=96, height=64) if video_unavailable() is None else None
+    episodes, fps, env_cfg = lr.demo_episodes(demos_dir)
+    lr.write_lerobot(tmp_path / "ds", episodes, fps, env_cfg, video, log=lambda s: None)
+    # pyav: torchcodec, the default, needs the FFmpeg shared libraries of the system
+    ds = LeRobotDataset("dexjax/test", root=tmp_path / "ds", video_backend="pyav")
+    demos, _ = load_demos(demos_dir)
+    assert ds.fps == 30 and ds.num_episodes == len(demos)
+    assert ds.num_frames == sum(d.num_frames for d in demos)
+    lo = 0
+    for i, d in enumerate(demos):
+        ep = ds.meta.episodes[i]
+        assert (ep["dataset_from_index"], ep["dataset_to_index"]) == (lo, lo + d.num_frames)
+        first, last = ds[lo], ds[lo + d.num_frames - 1]
+        assert int(first["episode_index"]) == int(last["episode_index"]) == i
+        assert int(first["frame_index"]) == 0 and int(last["frame_index"]) == d.num_frames - 1
+        np.testing.assert_array_equal(first["action"].numpy(), np.float32(d.actions[0]))
+        np.testing.assert_array_equal(last["action"].numpy(), np.float32(d.actions[-1]))
+        assert first["task"] == lr.TASK
+        if video is not None:
+            assert tuple(last["observation.images.front"].shape) == (3, 64, 96)
+        lo += d.num_frames
