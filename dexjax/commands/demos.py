@@ -1,8 +1,10 @@
-"""`dexjax demos make --out DIR [--num 20 ...]` and `dexjax demos show DIR [--plot [PNG]]`."""
+"""`dexjax demos make --out DIR [--num 20 ...]` and `dexjax demos show DIR [--plot [PNG]]
+[--video]`."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from dexjax.commands import add_config_flags, existing_path, output_folder
@@ -22,6 +24,8 @@ def register(subparsers) -> None:
     show.add_argument("dir", type=existing_path, help="a demos folder (`dexjax demos make`)")
     show.add_argument("--plot", nargs="?", const="", default=None, metavar="PNG",
                       help="write the raw vs processed figure (default <dir>/demos.png)")
+    show.add_argument("--video", action="store_true",
+                      help="write every demo, replayed, as a captioned mp4 to <dir>/videos/")
     show.set_defaults(func=_show)
 
 
@@ -57,4 +61,21 @@ def _show(args: argparse.Namespace) -> int:
     if args.plot is not None:
         path = Path(args.plot) if args.plot else Path(args.dir) / "demos.png"
         print(f"figure: {plot_demos(args.dir, path)}")
+    if args.video:
+        return _videos(Path(args.dir))
+    return 0
+
+
+def _videos(directory: Path) -> int:
+    from dexjax.analysis.results import Run
+    from dexjax.analysis.rollouts import demo_rollouts
+    from dexjax.analysis.video import rollout_videos, video_unavailable
+
+    reason = video_unavailable()
+    if reason is not None:
+        print(f"dexjax demos show: cannot write videos on this machine: {reason}",
+              file=sys.stderr)
+        return 3
+    for path in rollout_videos(demo_rollouts(Run(directory, ".", {}, {})), directory / "videos"):
+        print(f"video: {path}")
     return 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from pathlib import Path
 
 from dexjax.commands import add_config_flags, existing_path, output_folder
@@ -39,6 +40,10 @@ def register(subparsers) -> None:
                    help="demos folder: evaluate its task (goal and start pose from its index) "
                         "(default: the task saved with the policy)")
     p.add_argument("--name", default=None, help="config column of the rows (default: the head)")
+    p.add_argument("--video", type=int, default=0, metavar="K",
+                   help="write K episodes, successes and failures in turn, as captioned mp4 "
+                        "(episode, head, noise, outcome) to <out>/videos/; needs --out and "
+                        "--backend c, and keeps every episode in <out>/rollouts/ (default: 0)")
     add_config_flags(p, EvalConfig)
     task = p.add_argument_group(
         "task", "A flag changes one value of the task (saved with the policy, or --demos's), "
@@ -55,13 +60,20 @@ def main(args: argparse.Namespace) -> int:
 
     noise = one_noise(args.noise, getattr(args, "env.noise_scale"), EvalConfig().noise)
     eval_cfg = dataclass_from_args(EvalConfig(), args)
+    if args.video:  # before any work
+        reason = check_video_args(args.video, args.out, eval_cfg.backend)
+        if reason is not None:
+            print(f"dexjax evaluate: cannot write videos on this machine: {reason}",
+                  file=sys.stderr)
+            return 3
+        eval_cfg = dataclasses.replace(eval_cfg,
+                                       keep_rollouts=max(eval_cfg.keep_rollouts, eval_cfg.episodes))
     policy = load_policy(args.policy)
     env_cfg = dataclass_from_args(task_for(args.policy, args.demos), args, prefix="env.")
     eval_cfg = dataclasses.replace(eval_cfg, noise=noise)  # config.json records the noise used
     env_cfg = dataclasses.replace(env_cfg, noise_scale=noise)
-    _, agg = run_evaluation(
-        policy, env_cfg, eval_cfg, args.out, config=args.name or policy.cfg.policy.head
-    )
+    config = args.name or policy.cfg.policy.head
+    _, agg = run_evaluation(policy, env_cfg, eval_cfg, args.out, config=config)
     print(
         format_table(
             agg,
@@ -79,7 +91,37 @@ def main(args: argparse.Namespace) -> int:
             ],
         )
     )
+    if args.video:
+        for path in write_videos(args.out, config, args.video, policy.cfg.policy.head, env_cfg):
+            print(f"video: {path}")
     return 0
+
+
+def check_video_args(k: int, out: str | None, backend: str) -> str | None:
+    """UsageError unless --video K can be honoured (K >= 0, --out, the C backend, which keeps
+    episodes); then why no video can be made here (one line, dexjax.analysis.video), or None."""
+    from dexjax.analysis.video import video_unavailable
+
+    if k < 0:
+        raise UsageError(f"--video {k}: expected a number of episodes >= 0")
+    if out is None:
+        raise UsageError("--video needs --out (the videos are written to <out>/videos/)")
+    if backend != "c":
+        raise UsageError(f"--video needs --backend c (the {backend} backend keeps no episodes "
+                         "to replay)")
+    return video_unavailable()
+
+
+def write_videos(out: str, config: str, k: int, head: str, env_cfg) -> list:
+    """K kept episodes of ``config``, successes and failures in turn, as captioned mp4s in
+    <out>/videos/ (dexjax.analysis.video)."""
+    from dexjax.analysis.video import evaluation_rollouts, pick_mixed, rollout_videos
+
+    kept = evaluation_rollouts(out, config, env_cfg)
+    for r in kept:
+        r.meta["policy"] = head
+    chosen = [kept[i] for i in pick_mixed([bool(r.meta.get("success")) for r in kept], k)]
+    return rollout_videos(chosen, Path(out) / "videos")
 
 
 def one_noise(noise: float | None, noise_scale: float | None, default: float) -> float:
