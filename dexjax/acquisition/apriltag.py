@@ -647,8 +647,7 @@ def read_video(path: str | Path):
     """
     path = Path(path)
     if path.is_dir():
-        files = sorted(p for p in path.iterdir()
-                       if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"))
+        files = _image_files(path)
         if not files:
             raise ValueError(f"{path}: folder holds no image files")
         for p in files:
@@ -673,6 +672,24 @@ def read_video(path: str | Path):
         check_frame_count(path, read, cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
+
+
+def _image_files(folder: Path) -> list[Path]:
+    """The image files of a folder, sorted by name."""
+    return sorted(p for p in folder.iterdir()
+                  if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"))
+
+
+def video_frame_count(path: str | Path) -> int:
+    """Frames of a video file as its container reports them (0 when it reports none), or the
+    image files of a folder: what ``read_video`` is expected to yield."""
+    path = Path(path)
+    if path.is_dir():
+        return len(_image_files(path))
+    cap = cv2.VideoCapture(str(path))
+    count = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+    cap.release()
+    return int(count) if count and np.isfinite(count) and count > 0 else 0
 
 
 def video_fps(path: str | Path, default: float = 25.0) -> float:

@@ -33,6 +33,7 @@ from dexjax.acquisition import apriltag as at
 from dexjax.acquisition import glove as gl
 from dexjax.acquisition import kalman as kf
 from dexjax.data.containers import HandMotion
+from dexjax.progress import iterate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,10 +204,13 @@ def record(video: str | Path, glove: str | Path | None, camera: str | Path,
            layout: at.TagLayout = at.TagLayout(), cfg: RecordConfig = RecordConfig(),
            video_fps: float | None = None) -> tuple[HandMotion, at.TagTrack]:
     """Process a recording on disk: video (file or folder of images), glove .jsonl (or None),
-    camera calibration (YAML/JSON). Returns the HandMotion and the raw tag track."""
+    camera calibration (YAML/JSON). Returns the HandMotion and the raw tag track. Progress of the
+    tag detection, per frame, goes to stderr (dexjax.progress)."""
     intr = at.load_intrinsics(camera)
     vfps = at.video_fps(video) if video_fps is None else float(video_fps)
-    track = at.track_frames(at.read_video(video), layout, intr, cfg.detector, fps=vfps,
+    frames = iterate(at.read_video(video), at.video_frame_count(video), "record: tag detection",
+                     unit="frames")
+    track = at.track_frames(frames, layout, intr, cfg.detector, fps=vfps,
                             static_camera=cfg.static_camera)
     rec = gl.load_recording(glove) if glove is not None else None
     return assemble(track, rec, cfg, vfps), track

@@ -26,6 +26,7 @@ from dexjax.data.generator import GeneratorConfig, generate_motions
 from dexjax.data.resample import resample_motion
 from dexjax.data.windows import PriorDataset, compute_stats, save_prior, split_by_sequence
 from dexjax.data.workspace import WorkspaceConfig, place_in_workspace
+from dexjax.progress import progress
 from dexjax.retarget.config import RetargetConfig
 
 PRIOR_FPS = 30.0
@@ -126,15 +127,18 @@ def _default_retarget(motions, rcfg):
 
 def retarget_in_batches(motions: list[HandMotion], cfg: PriorBuildConfig,
                         retarget_fn: RetargetFn | None = None) -> list[Trajectory]:
-    """Retarget motions in batches of similar length (fewer padded frames); input order kept."""
+    """Retarget motions in batches of similar length (fewer padded frames); input order kept.
+    Progress in frames per batch goes to stderr (dexjax.progress)."""
     fn = retarget_fn or _default_retarget
     order = np.argsort([m.num_frames for m in motions], kind="stable")
     out: list[Trajectory | None] = [None] * len(motions)
     bs = cfg.retarget_batch_size
-    for i in range(0, len(order), bs):
-        idx = order[i:i + bs]
-        for j, traj in zip(idx, fn([motions[k] for k in idx], cfg.retarget)):
-            out[j] = traj
+    with progress(sum(m.num_frames for m in motions), "prior: retarget", unit="frames") as bar:
+        for i in range(0, len(order), bs):
+            idx = order[i:i + bs]
+            for j, traj in zip(idx, fn([motions[k] for k in idx], cfg.retarget)):
+                out[j] = traj
+            bar.update(sum(motions[k].num_frames for k in idx))
     return out  # type: ignore[return-value]
 
 

@@ -23,6 +23,7 @@ from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import rollout, rollout_python
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
+from dexjax.progress import progress
 from dexjax.results import atomic_open, atomic_write_text
 from dexjax.spaces import chunk_to_world, object_features
 
@@ -153,15 +154,19 @@ def evaluate_mjx(
     config: str = "policy",
     m=None,
     episodes_fn: Callable | None = None,
+    progress_desc: str = "",
     **extra,
 ) -> list[dict]:
     """K episodes on MJX in batches of eval_cfg.batch; rows of dexjax.evaluate.metrics.
 
-    episodes_fn: a compiled ``make_mjx_episodes`` to reuse (same policy shapes and configs)."""
+    episodes_fn: a compiled ``make_mjx_episodes`` to reuse (same policy shapes and configs).
+    progress_desc: non-empty: progress per batch under this name (dexjax.progress)."""
     fn = episodes_fn or make_mjx_episodes(policy, env_cfg, eval_cfg, m)
     base = jax.random.PRNGKey(eval_cfg.seed)
     ids = np.arange(eval_cfg.episodes)
     out: dict[str, list] = {}
+    bar = progress(len(ids), progress_desc, unit="episodes",
+                   disable=None if progress_desc else True)
     for lo in range(0, len(ids), eval_cfg.batch):
         chunk = ids[lo : lo + eval_cfg.batch]
         padded = (
@@ -173,6 +178,8 @@ def evaluate_mjx(
         res = jax.device_get(fn(policy, keys))
         for k, v in res.items():
             out.setdefault(k, []).append(np.asarray(v)[: len(chunk)])
+        bar.update(len(chunk))
+    bar.close()
     metrics = {k: np.concatenate(v) for k, v in out.items()}
     return episode_rows(metrics, config, eval_cfg.seed, **extra)
 
@@ -185,10 +192,12 @@ def evaluate_c(
     env=None,
     plan_fn: Callable | None = None,
     rollout_dir: str | Path | None = None,
+    progress_desc: str = "",
     **extra,
 ) -> list[dict]:
     """K episodes on C MuJoCo (dexjax.sim.cenv.CEnv), one after the other; same rows as MJX.
-    The first ``eval_cfg.keep_rollouts`` episodes are saved under ``rollout_dir`` (if given)."""
+    The first ``eval_cfg.keep_rollouts`` episodes are saved under ``rollout_dir`` (if given).
+    ``progress_desc`` non-empty: progress per episode under this name (dexjax.progress)."""
     from dexjax.sim.cenv import CEnv
 
     env_cfg = dataclasses.replace(env_cfg, noise_scale=float(eval_cfg.noise))
@@ -199,6 +208,8 @@ def evaluate_c(
     plan = plan_fn or jax.jit(make_plan_fn(policy))
     steps = _steps(env_cfg, eval_cfg)
     mets = []
+    bar = progress(eval_cfg.episodes, progress_desc, unit="episodes",
+                   disable=None if progress_desc else True)
     for i in range(eval_cfg.episodes):
         env.reset(c_seed(eval_cfg.seed, i))
         cube_start = np.asarray(env.measure()[1][:3])
@@ -208,6 +219,8 @@ def evaluate_c(
         if rollout_dir is not None and i < eval_cfg.keep_rollouts:
             save_rollout(Path(rollout_dir) / f"{config}_ep{i}.npz", trace["actions"], cube_start,
                          start, c_seed(eval_cfg.seed, i), mets[-1], config, eval_cfg.noise, i)
+        bar.update()
+    bar.close()
     metrics = {k: np.asarray([m[k] for m in mets]) for k in mets[0]}
     return episode_rows(metrics, config, eval_cfg.seed, **extra)
 
@@ -225,7 +238,8 @@ def save_rollout(path: Path, actions: np.ndarray, cube_pos: np.ndarray, start: n
 
 
 def evaluate_policy(
-    policy, env_cfg, eval_cfg: EvalConfig, config: str = "policy", rollout_dir=None, **extra
+    policy, env_cfg, eval_cfg: EvalConfig, config: str = "policy", rollout_dir=None,
+    progress_desc: str = "", **extra
 ) -> list[dict]:
     """Dispatch on eval_cfg.backend; rows carry noise, backend and real_robot columns."""
     extra = {
@@ -235,8 +249,10 @@ def evaluate_policy(
         **extra,
     }
     if eval_cfg.backend == "mjx":
-        return evaluate_mjx(policy, env_cfg, eval_cfg, config, **extra)
-    return evaluate_c(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir, **extra)
+        return evaluate_mjx(policy, env_cfg, eval_cfg, config, progress_desc=progress_desc,
+                            **extra)
+    return evaluate_c(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir,
+                      progress_desc=progress_desc, **extra)
 
 
 def run_evaluation(
@@ -248,14 +264,16 @@ def run_evaluation(
     **extra,
 ) -> tuple[list[dict], list[dict]]:
     """Evaluate and (optionally) write a results folder: config.json, tables/episodes.csv,
-    tables/aggregate.csv, summary.json (seconds, episodes per second).
+    tables/aggregate.csv, summary.json (seconds, episodes per second). Progress goes to stderr
+    (dexjax.progress: a bar on a terminal, lines in a log).
 
     Returns:
         (episode rows, aggregate rows).
     """
     t0 = time.perf_counter()
     rollout_dir = None if out_dir is None else Path(out_dir) / "rollouts"
-    rows = evaluate_policy(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir, **extra)
+    rows = evaluate_policy(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir,
+                           progress_desc=f"evaluate {config} (noise {eval_cfg.noise:g})", **extra)
     seconds = time.perf_counter() - t0
     agg = aggregate(rows, by=("config", "noise", "backend", "real_robot"))
     if out_dir is not None:

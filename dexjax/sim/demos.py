@@ -41,6 +41,7 @@ import numpy as np
 
 from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
+from dexjax.progress import progress
 from dexjax.results import atomic_write_text, savefig
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import DemonstratorConfig, demonstrate, record_object_track
@@ -211,6 +212,7 @@ def mean_start_action(actions0: np.ndarray) -> np.ndarray:
 
 def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
     """Make, preprocess, validate and write the demo dataset (see the module docstring).
+    Progress of the per-demo steps goes to stderr (dexjax.progress).
 
     Returns:
         The index (also written to ``<out_dir>/index.json``).
@@ -226,7 +228,12 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
     log(f"made {len(motions)} human demonstrations; retargeting")
     trajs = retarget_batch(motions)
     env = CEnv(dcfg.env)
-    motions = [record_object_track(m, t.actions, dcfg, env) for m, t in zip(motions, trajs)]
+    with progress(len(motions), "demos: object tracks", unit="demos") as bar:
+        tracked = []
+        for m, t in zip(motions, trajs):
+            tracked.append(record_object_track(m, t.actions, dcfg, env))
+            bar.update()
+    motions = tracked
     for m in motions:
         check_motion(m, dcfg.fps, cfg.min_frames, cfg.max_nan_fraction)
     names = [m.meta["name"] for m in motions]
@@ -237,6 +244,7 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
 
     env = CEnv(dcfg.env)
     records, replays = [], []
+    bar = progress(len(names), "demos: validation replays", unit="demos")
     for i, name in enumerate(names):
         robot, _, met = env.replay(acts[i], cube_pos=objs[i][0, :3], start=acts[i][0])
         final = env.measure()[1][:3]
@@ -261,6 +269,8 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
             "max_fingertip_residual": None if res is None else float(np.nanmax(res)),
         })
         replays.append(robot)
+        bar.update()
+    bar.close()
     passed = [r for r in records if r["passed"]]
     if not passed:
         raise RuntimeError("no demo passed validation; see the reasons: "

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax.progress import progress  # noqa: F401 (the VAE's bar: dexjax.train.vae)
 from dexjax.results import atomic_write_text
 from dexjax.spaces import HAND, WRIST_POS, WRIST_ROT6D, rot6d_to_matrix
 
@@ -101,13 +102,6 @@ def _plain(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return str(v)
     return v
-
-
-def progress(total: int, initial: int = 0, desc: str = "", disable: bool | None = None):
-    """A tqdm progress bar over steps (off when not a terminal unless disable=False)."""
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, initial=initial, desc=desc, disable=disable, dynamic_ncols=True)
 
 
 def mean_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, float]:
