@@ -321,6 +321,29 @@ if renderer is not None and picked:
 elif not picked:
     print("nothing to show: no saved rollouts and no demonstrations in this results folder "
           "(`dexjax quickstart` makes both)")"""),
+    md("""## Videos
+The episodes as mp4, captioned with the episode, head, noise and outcome: those written by
+`dexjax evaluate ... --video K --out DIR` or `dexjax demos show DIR --video` under this results
+folder, else the success and the failure above, replayed and rendered now (imageio-ffmpeg,
+`pip install 'dexjax[video]'`)."""),
+    code("""\
+import tempfile
+from pathlib import Path
+
+from IPython.display import Video
+
+from dexjax.analysis import video
+
+mp4s = sorted(p for root in res.roots for p in Path(root).rglob("videos/*.mp4"))
+reason = None if mp4s else video.video_unavailable(video.VideoConfig(240, 180))
+if reason is None and not mp4s and picked:
+    mp4s = video.rollout_videos(list(picked.values()), tempfile.mkdtemp(),
+                                video.VideoConfig(240, 180))
+for p in mp4s[:2]:
+    print(p.name)
+    display(Video(str(p), embed=True, width=360, html_attributes="controls loop muted"))
+if reason is not None:
+    print(f"rendering skipped for the videos: {reason}")"""),
 ]
 
 NOTEBOOKS = {
