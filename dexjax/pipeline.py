@@ -5,6 +5,8 @@ and direct ACT-style policies -> closed-loop evaluation with and without observa
 printed comparison table and figures, all in one results folder (layout: dexjax.results; one
 sub-folder per stage). Each stage is skipped when its output is already there, and the training
 stages resume from their checkpoints, so an interrupted quickstart picks up where it stopped.
+summary.json keeps, per stage, the time and the content hash (sha256) of each input file or
+checkpoint it consumed (``stage_inputs``), from the run that did the stage.
 
 Scales: "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core CPU within
 15 minutes), "paper" (the paper's sizes; for one GPU).
@@ -29,7 +31,7 @@ from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
-from dexjax.results import ResultsDir, atomic_write_text, savefig
+from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
 from dexjax.sim.demos import DemosConfig, load_demos, make_demos, plot_demos, task_config
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy import PolicyTrainConfig, train_policy
@@ -153,16 +155,34 @@ class Prepared:
     env_cfg: object
 
 
+def latest_checkpoint(run_dir: Path) -> Path:
+    """The newest step folder of ``run_dir``'s orbax checkpoints/ (integer-named folders).
+    Raises FileNotFoundError naming the folder when it holds none."""
+    steps = [p for p in (run_dir / "checkpoints").glob("*") if p.is_dir() and p.name.isdigit()]
+    if not steps:
+        raise FileNotFoundError(f"{run_dir / 'checkpoints'}: no checkpoint step folder")
+    return max(steps, key=lambda p: int(p.name))
+
+
+def demo_files(directory: Path) -> list[Path]:
+    """The files of a demo dataset (dexjax.sim.demos): index.json and every file it lists."""
+    index = json.loads((directory / "index.json").read_text())
+    return [directory / "index.json", *(directory / r["file"] for r in index["demos"])]
+
+
 def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print,
-            timings: dict | None = None) -> Prepared:
+            timings: dict | None = None, inputs: dict | None = None) -> Prepared:
     """Step 1 of the method and the demos: retarget the real sequence (if any), build the prior,
     train the VAE, make and validate the demos. Stages whose output exists are skipped (and keep
-    the timings an earlier run put in ``timings``); the VAE resumes from its checkpoint."""
+    the timings and input hashes an earlier run put in ``timings`` / ``inputs``: stage ->
+    {file: sha256}, ``stage_inputs``); the VAE resumes from its checkpoint."""
     timings = {} if timings is None else timings
+    inputs = {} if inputs is None else inputs
     if cfg.real_sequence:
         t0 = _stage(log, "retarget the real sequence")
         retarget_real_sequence(Path(cfg.real_sequence), out / "retarget", cfg.prior.retarget, log)
         timings["retarget_s"] = time.perf_counter() - t0
+        inputs["retarget"] = input_hashes([cfg.real_sequence], out)
 
     t0 = _stage(log, "prior: generator -> retarget -> 25-D trajectories")
     vae_done = vae_finished(out / "vae", cfg.vae, cfg.vae_train) and (out / "vae_cover.json").exists()
@@ -175,17 +195,21 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
         report = build_prior(prior_cfg, out / "prior")
         log(f"prior: {report.get('frames', '?')} frames in {report.get('sequences', '?')} sequences")
         timings["prior_s"] = time.perf_counter() - t0
+        # the dataset folders (dexycb, arctic, grab: gigabytes) are named in config.json only
+        inputs["prior"] = input_hashes([f for f in (prior_cfg.mano_model,) if f], out)
 
     t0 = _stage(log, "LSTM VAE")
     if not vae_done:
         _, vae_summary = train_vae(cfg.vae, cfg.vae_train, out / "prior", out / "vae")
         log(f"vae: {vae_summary}")
         timings["vae_s"] = time.perf_counter() - t0
+        inputs["vae"] = input_hashes([out / "prior" / "prior.npz"], out)
 
     t0 = _stage(log, "demos: simulated demonstrator -> retarget -> filter -> DTW -> validate")
     if not (out / "demos" / "index.json").exists():
         make_demos(cfg.demos, out / "demos", log=log)
         timings["demos_s"] = time.perf_counter() - t0
+        inputs["demos"] = {}  # simulated: made from the config alone
     demos, index = load_demos(out / "demos")
     plot_demos(out / "demos", ResultsDir(out / "demos").figure_path("demos"))
     log(f"demos: {len(demos)} of {cfg.demos.num} passed validation")
@@ -197,6 +221,9 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
     else:
         report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
         timings["cover_s"] = time.perf_counter() - t0
+        inputs["cover"] = input_hashes([out / "prior" / "prior.npz",
+                                        latest_checkpoint(out / "vae"),
+                                        *demo_files(out / "demos")], out)
     log(format_cover(report))
     return Prepared(vae_dir=out / "vae", demos=demos, env_cfg=env_cfg)
 
@@ -232,8 +259,8 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
                          "same settings to resume it")
     root = ResultsDir(out)
     root.write_config(cfg, study="quickstart")
-    timings = _stage_timings(out)
-    prep = prepare(cfg, out, log, timings)
+    timings, inputs = _stage_timings(out), stage_inputs(out)
+    prep = prepare(cfg, out, log, timings, inputs)
 
     rows: list[dict] = []
     for head in HEADS:
@@ -250,6 +277,9 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
         if evaluator is not None:  # one row per episode and epoch, for the epoch curves
             ResultsDir(out / f"policy_{head}").write_table("episodes", evaluator.rows)
         timings[f"policy_{head}_s"] = time.perf_counter() - t0
+        inputs[f"policy_{head}"] = input_hashes([latest_checkpoint(prep.vae_dir),
+                                                 *demo_files(out / "demos")], out)
+        eval_inputs = input_hashes([latest_checkpoint(out / f"policy_{head}")], out)
         for noise in cfg.noise_levels:
             t0 = time.perf_counter()
             ecfg = dataclasses.replace(cfg.eval, noise=float(noise), seed=cfg.seed)
@@ -258,12 +288,14 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
                                         config=head)
             rows.extend(ep_rows)
             timings[f"eval_{head}_noise{noise:g}_s"] = time.perf_counter() - t0
+            inputs[f"eval_{head}_noise{noise:g}"] = eval_inputs
     agg = aggregate(rows, by=("config", "noise", "backend", "real_robot"))
     ev = ResultsDir(out / "eval")
     ev.write_table("episodes", rows)
     ev.write_table("aggregate", agg)
     plot_comparison(agg, ev.figure_path("comparison"))
-    root.write_summary({**timings, "total_s": sum(timings.values())})  # each stage's own run
+    root.write_summary({**timings, "total_s": sum(timings.values()),  # each stage's own run
+                        "inputs": inputs})
     log("\n" + format_table(agg))
     log(format_cover(json.loads((out / "vae_cover.json").read_text())))
     return agg
@@ -350,6 +382,14 @@ def _stage_timings(out: Path) -> dict[str, float]:
         return {}
     return {k: v for k, v in json.loads(path.read_text()).items()
             if k.endswith("_s") and k != "total_s"}
+
+
+def stage_inputs(out: Path) -> dict[str, dict[str, str]]:
+    """The input hashes of an earlier run into ``out`` (summary.json's ``inputs``: stage ->
+    {input file or checkpoint folder, relative to ``out`` where inside it: sha256 hex of its
+    content, dexjax.results.content_hash}); {} for a new folder."""
+    path = out / "summary.json"
+    return json.loads(path.read_text()).get("inputs", {}) if path.exists() else {}
 
 
 def _as_json(cfg) -> dict:

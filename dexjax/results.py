@@ -6,7 +6,9 @@
       tables/<name>.csv   one row per item (per config and seed, per episode, per frame, ...)
       figures/<name>.png  figures made from those tables
       checkpoints/...     orbax checkpoints, when the run trains something
-      summary.json        small scalars worth printing (optional)
+      summary.json        small scalars worth printing (optional); a pipeline's also holds
+                          "inputs": per stage, the content hash of each input file
+                          (``input_hashes``)
 
 Tables are CSV (the standard library writes them; no pandas needed): a header line, then rows.
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import datetime as _dt
+import hashlib
 import json
 import math
 import os
@@ -123,6 +126,50 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     with atomic_open(path) as fh:
         fh.write(text)
     return Path(path)
+
+
+def sha256_file(path: str | Path, block: int = 1 << 20) -> str:
+    """The sha256 hex digest of a file's bytes (read ``block`` bytes at a time)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(block):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _is_atomic_temp(path: Path) -> bool:
+    """A temporary file ``atomic_open`` / ``atomic_path`` leaves when killed mid-write."""
+    return path.name.startswith(".") and ".tmp" in path.name
+
+
+def content_hash(path: str | Path) -> str:
+    """The sha256 hex digest of what ``path`` holds: a file's bytes; for a folder, the lines
+    ``<relative POSIX path>\0<sha256 of the file>\n`` of every file below it, sorted by path
+    (temporary files of interrupted atomic writes left out), so renaming, adding or changing any
+    file changes it. Raises FileNotFoundError naming the path."""
+    path = Path(path)
+    if path.is_file():
+        return sha256_file(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"content_hash: {path} does not exist; expected a file or folder")
+    files = sorted((f.relative_to(path).as_posix(), f) for f in path.rglob("*")
+                   if f.is_file() and not _is_atomic_temp(f))
+    h = hashlib.sha256()
+    for rel, f in files:
+        h.update(f"{rel}\0{sha256_file(f)}\n".encode())
+    return h.hexdigest()
+
+
+def input_hashes(paths: Iterable[str | Path], root: str | Path) -> dict[str, str]:
+    """{name: content_hash} of a stage's input files and folders; the name is the path relative
+    to the results folder ``root`` when it lies inside it, else the path as given."""
+    root = Path(root).absolute()
+    out = {}
+    for p in map(Path, paths):
+        a = p.absolute()
+        out[a.relative_to(root).as_posix() if a.is_relative_to(root) else str(p)] = \
+            content_hash(p)
+    return out
 
 
 def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any]]) -> Path:

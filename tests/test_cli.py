@@ -97,7 +97,7 @@ def test_a_trained_policy_folder_holds_its_task(entry, demos, tmp_path, monkeypa
         raise Stop
 
     monkeypatch.setattr(pipeline, "train_policy", train)
-    monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings: prep)
+    monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings, inputs: prep)
     cfg = pipeline.quickstart_config("tiny")
     with pytest.raises(Stop):
         if entry == "run_quickstart":

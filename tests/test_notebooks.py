@@ -176,3 +176,37 @@ def test_notebook_runs(path, small_results, monkeypatch):
     if source.startswith("dexjax quickstart"):  # the real pipeline makes everything they need
         unexpected = [t for t in skipped if not ("rendering" in t and gl is None)]
         assert not unexpected, f"{path.name} skipped parts on quickstart results: {unexpected}"
+
+
+def test_quickstart_summary_records_each_stages_inputs(small_results):
+    """summary.json names what made each stage: the sha256 of every input file it consumed."""
+    import hashlib
+
+    from dexjax.hand.model import REAL_SEQUENCE, asset_path
+    from dexjax.pipeline import demo_files, latest_checkpoint
+    from dexjax.results import content_hash
+
+    out, source = small_results
+    if source.startswith("stand-in"):
+        pytest.skip("the stand-in folder records no stage inputs")
+    inputs = json.loads((out / "summary.json").read_text())["inputs"]
+
+    def sha(path: Path) -> str:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    assert inputs["retarget"] == {str(asset_path(REAL_SEQUENCE)): sha(asset_path(REAL_SEQUENCE))}
+    assert inputs["prior"] == {} and inputs["demos"] == {}
+    assert inputs["vae"] == {"prior/prior.npz": sha(out / "prior" / "prior.npz")}
+    vae_ckpt = latest_checkpoint(out / "vae")
+    demos = {p.relative_to(out).as_posix(): sha(p) for p in demo_files(out / "demos")}
+    assert len(demos) > 1 and "demos/index.json" in demos
+    assert inputs["cover"] == {"prior/prior.npz": sha(out / "prior" / "prior.npz"),
+                               vae_ckpt.relative_to(out).as_posix(): content_hash(vae_ckpt),
+                               **demos}
+    for head in ("latent", "direct"):
+        assert inputs[f"policy_{head}"] == {
+            vae_ckpt.relative_to(out).as_posix(): content_hash(vae_ckpt), **demos}
+        ckpt = latest_checkpoint(out / f"policy_{head}")
+        for noise in ("0", "1"):
+            assert inputs[f"eval_{head}_noise{noise}"] == {
+                ckpt.relative_to(out).as_posix(): content_hash(ckpt)}

@@ -117,3 +117,35 @@ def test_interrupted_rollout_and_figure_writes_leave_no_partial_file(tmp_path, m
     with pytest.raises(FileNotFoundError, match="nothing was written"):
         savefig(type("NoFigure", (), {"savefig": lambda self, path: None})(), png)
     assert png.read_bytes() == whole and list(png.parent.iterdir()) == [png]
+
+
+def test_content_hashes_change_with_any_input_file(tmp_path):
+    import hashlib
+
+    from dexjax.results import content_hash, input_hashes
+
+    run, other = tmp_path / "run", tmp_path / "elsewhere.npy"
+    (run / "ckpt" / "params").mkdir(parents=True)
+    (run / "prior.npz").write_bytes(b"prior v1")
+    (run / "ckpt" / "meta").write_text("{}")
+    (run / "ckpt" / "params" / "0").write_bytes(b"weights")
+    other.write_bytes(b"keypoints")
+    first = input_hashes([run / "prior.npz", run / "ckpt", other], run)
+    assert first["prior.npz"] == hashlib.sha256(b"prior v1").hexdigest()
+    assert first[str(other)] == hashlib.sha256(b"keypoints").hexdigest()
+    lines = [f"meta\0{hashlib.sha256(b'{}').hexdigest()}\n",
+             f"params/0\0{hashlib.sha256(b'weights').hexdigest()}\n"]
+    assert first["ckpt"] == hashlib.sha256("".join(lines).encode()).hexdigest()
+
+    (run / "prior.npz").write_bytes(b"prior v2")
+    assert input_hashes([run / "prior.npz"], run)["prior.npz"] != first["prior.npz"]
+    (run / "ckpt" / ".meta.1234.tmp").write_text("half")  # an interrupted atomic write
+    assert content_hash(run / "ckpt") == first["ckpt"]
+    for change in (lambda: (run / "ckpt" / "params" / "0").write_bytes(b"weightz"),
+                   lambda: (run / "ckpt" / "params" / "0").rename(run / "ckpt" / "params" / "1"),
+                   lambda: (run / "ckpt" / "extra").write_text("")):
+        before = content_hash(run / "ckpt")
+        change()
+        assert content_hash(run / "ckpt") != before
+    with pytest.raises(FileNotFoundError, match="missing.npz does not exist"):
+        content_hash(run / "missing.npz")
