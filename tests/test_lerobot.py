@@ -185,3 +185,30 @@ def test_lerobots_own_loader_reads_our_export(demos_dir, tmp_path):
         if video is not None:
             assert tuple(last["observation.images.front"].shape) == (3, 64, 96)
         lo += d.num_frames
+
+
+def test_kept_evaluation_episodes_export_with_their_replayed_states(tmp_path):
+    """`--rollouts`: an evaluation's kept episodes (actions only) are replayed for their states;
+    here against CEnv.replay of the same actions."""
+    from dexjax.evaluate.backends import save_rollout
+    from dexjax.results import ResultsDir
+    from dexjax.sim import scripted
+    from dexjax.sim.cenv import CEnv
+    from dexjax.sim.task import EnvConfig
+
+    cube = np.array([0.005, 0.0, 0.05])
+    actions = np.asarray(scripted.scripted_grasp(cube))[:30]
+    run = ResultsDir(tmp_path / "eval")
+    run.write_config({"env": to_dict(EnvConfig(noise_scale=1.0))}, study="evaluate")
+    save_rollout(run.path / "rollouts" / "latent_ep0.npz", actions, cube, actions[0], 7,
+                 {"success": False, "final_dist": 0.1}, "latent", 1.0, 0)
+    assert main(["export", "lerobot", "--rollouts", str(tmp_path / "eval"), "--out",
+                 str(tmp_path / "ds"), "--no-video"]) == 0
+    data = pq.read_table(tmp_path / "ds" / "data" / "chunk-000" / "file-000.parquet")
+    state = np.asarray(data.column("observation.state").combine_chunks().flatten())
+    robot, obj, _ = CEnv(EnvConfig()).replay(np.float32(actions).astype(float), seed=7,
+                                             cube_pos=cube, start=actions[0])
+    np.testing.assert_array_equal(state.reshape(-1, 25), np.float32(robot))
+    meta = pq.read_table(tmp_path / "ds" / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    assert meta.column("dexjax/policy").to_pylist() == ["latent"]
+    assert meta.column("dexjax/noise_scale").to_pylist() == [1.0]

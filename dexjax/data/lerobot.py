@@ -162,7 +162,9 @@ def rollout_episodes(results_dir: str | Path) -> tuple[list[Episode], float, Any
         raise ValueError(f"{results_dir}: no kept episodes (rollouts/*.npz); `dexjax evaluate "
                          "--keep-rollouts N --out DIR` keeps them")
     fps = {r.fps for r in found}
-    tasks = {r.env_cfg for r in found}
+    # one task: the noise scale of each evaluation changes the observations, not the replay
+    tasks = {None if r.env_cfg is None else dataclasses.replace(r.env_cfg, noise_scale=0.0)
+             for r in found}
     if len(fps) > 1 or len(tasks) > 1:
         raise ValueError(f"{results_dir}: the kept episodes have {len(fps)} frame rates and "
                          f"{len(tasks)} tasks; expected one of each (export one evaluation)")
