@@ -1,7 +1,9 @@
 """Execute every notebook in notebooks/ on a small results folder; a failing cell fails the test.
 
 The results folder comes from the real pipeline: `dexjax quickstart --scale tiny --out <tmp>`
-(once per session). ``DEXJAX_NOTEBOOK_RESULTS=<folder>`` reuses a folder made earlier instead.
+(once per session). ``DEXJAX_NOTEBOOK_RESULTS=<folder>`` reuses a folder made earlier instead
+(``.ci/run`` passes the one its own tiny quickstart made); a quickstart's folder is held to the
+same checks as one made here.
 Only while the command does not exist, a stand-in folder in the same layout is written
 (``_fake_quickstart``, for developing the notebooks); each test prints which source it used.
 """
@@ -114,6 +116,10 @@ def _working_gl() -> str | None:
 def small_results(tmp_path_factory) -> tuple[Path, str]:
     given = os.environ.get("DEXJAX_NOTEBOOK_RESULTS")  # reuse a folder made earlier
     if given:
+        config = Path(given) / "config.json"
+        made_by = json.loads(config.read_text()).get("study") if config.is_file() else None
+        if made_by == "quickstart":
+            return Path(given), f"dexjax quickstart (reused: $DEXJAX_NOTEBOOK_RESULTS={given})"
         return Path(given), f"$DEXJAX_NOTEBOOK_RESULTS={given}"
     out = tmp_path_factory.mktemp("quickstart") / "results"
     if _quickstart_exists():
