@@ -1,7 +1,9 @@
 """Observation noise of the paper's evaluation (FACTS.md 1), for both simulation backends.
 
 Gaussian noise with sigma = 2 deg on the 16 hand joints, 5 mm on the wrist and object positions
-and 1 deg on the wrist and object orientations, all multiplied by one factor ``scale``.
+and 1 deg on the wrist and object orientations, all multiplied by one factor ``scale``; or, for a
+study of one noise component at a time, by one factor per component (``COMPONENTS``: joint
+angles, positions, orientations; ``component_scale``), the same draws either way.
 
 Orientation noise is a small random rotation, not noise added to the components: a rotation
 vector ``w`` with i.i.d. N(0, sigma^2) components (sigma = 1 deg * scale, per axis, world frame) is
@@ -39,6 +41,10 @@ NUM_NOISE = 16 + 3 + 3 + 3 + 3
 
 _J, _WP, _WR, _OP, _OR = (slice(0, 16), slice(16, 19), slice(19, 22), slice(22, 25),
                           slice(25, 28))
+
+COMPONENTS = ("joint", "pos", "rot")
+"""The noise components, in the order of a per-component scale [3]: the hand joint angles, the
+wrist and object positions, the wrist and object orientations (NoiseSigmas' fields)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +105,27 @@ def rotate_rot6d(xp, rot6d, rot):
     return xp.concatenate([c0, c1], axis=-1)
 
 
+def component_scale(scale: float, component: str = "all") -> np.ndarray:
+    """[3] per-component factors (``COMPONENTS`` order) for noise of ``scale`` on ``component``
+    alone: ``scale`` for that component, 0 for the others; ``"all"``: ``scale`` for every
+    component (the same noise as the scalar ``scale``)."""
+    if component != "all" and component not in COMPONENTS:
+        raise ValueError(f"noise component {component!r}; expected 'all' or one of {COMPONENTS}")
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale >= 0):
+        raise ValueError(f"noise scale {scale!r}; expected a finite number >= 0")
+    return np.array([float(scale) if component in ("all", c) else 0.0 for c in COMPONENTS])
+
+
+def _per_component(scale):
+    """(joint, pos, rot) factors from a scale [] (the same for all) or [3] (COMPONENTS order)."""
+    if np.ndim(scale) == 0:
+        return scale, scale, scale
+    if np.shape(scale) != (3,):
+        raise ValueError(f"noise scale has shape {np.shape(scale)}; expected [] or [3] "
+                         f"(one factor per component {COMPONENTS})")
+    return scale[0], scale[1], scale[2]
+
+
 def apply_noise(xp, robot_state, object_pose, eps, scale, sigmas: NoiseSigmas = NoiseSigmas()):
     """Noisy observations from clean ones and standard normal draws.
 
@@ -107,17 +134,20 @@ def apply_noise(xp, robot_state, object_pose, eps, scale, sigmas: NoiseSigmas = 
         robot_state: [25] clean measured robot state (joints rad | wrist pos m | wrist rot6d).
         object_pose: [7] clean object pose (pos m | quat w, x, y, z).
         eps: [NUM_NOISE] standard normal draws.
-        scale: noise factor (0 = no noise, 1 = the paper's sigmas).
+        scale: noise factor [] (0 = no noise, 1 = the paper's sigmas), or [3] one factor per
+            component in ``COMPONENTS`` order (joint angles, positions, orientations), e.g.
+            ``component_scale(2.0, "pos")``: positions only, at twice the paper's sigma.
         sigmas: standard deviations at scale 1.
 
     Returns:
         (robot_state [25], object_pose [7]) with noise; rot6d and quaternion remain rotations.
     """
-    joints = robot_state[0:16] + scale * sigmas.joint * eps[_J]
-    wpos = robot_state[16:19] + scale * sigmas.pos * eps[_WP]
-    wrot = rotate_rot6d(xp, robot_state[19:25], rotvec_to_matrix(xp, scale * sigmas.rot * eps[_WR]))
-    opos = object_pose[0:3] + scale * sigmas.pos * eps[_OP]
-    oquat = quat_mul(xp, rotvec_to_quat(xp, scale * sigmas.rot * eps[_OR]), object_pose[3:7])
+    s_joint, s_pos, s_rot = _per_component(scale)
+    joints = robot_state[0:16] + s_joint * sigmas.joint * eps[_J]
+    wpos = robot_state[16:19] + s_pos * sigmas.pos * eps[_WP]
+    wrot = rotate_rot6d(xp, robot_state[19:25], rotvec_to_matrix(xp, s_rot * sigmas.rot * eps[_WR]))
+    opos = object_pose[0:3] + s_pos * sigmas.pos * eps[_OP]
+    oquat = quat_mul(xp, rotvec_to_quat(xp, s_rot * sigmas.rot * eps[_OR]), object_pose[3:7])
     return xp.concatenate([joints, wpos, wrot]), xp.concatenate([opos, oquat])
 
 
