@@ -232,6 +232,31 @@ for s in ep.unique(noise):
         word = "lower" if r["reduction"] >= 0 else "higher"
         print(f"noise {s}: latent mean error {abs(r['reduction']):.0%} {word} than direct "
               f"(reduction 1 - latent/direct, 95% CI {r['ci_lo']:+.0%} .. {r['ci_hi']:+.0%})")"""),
+    md("""## Robustness curves over the noise scale (`experiments/noise_curves.py`)
+
+Each policy at noise scales 0 - 4 x the paper's sigmas, on all noise components and on each alone
+(joint angles, positions, orientations): final distance and success rate with 95% bootstrap CIs;
+NaN episodes counted apart. A policy breaks at the smallest scale whose success-rate CI upper
+bound is below half its clean success rate."""),
+    code("""\
+from IPython.display import Image
+
+runs = [r for r in res.runs if r.config.get("study") == "noise_curves"]
+for run in runs:
+    display(run.table("curves").select("policy", "component", "noise", "episodes",
+                                       "nan_episodes", "final_dist_m", "final_dist_m_lo",
+                                       "final_dist_m_hi", "success_rate", "success_rate_lo",
+                                       "success_rate_hi", "lifted_rate"))
+    if "noise_curves" in run.figures:
+        display(Image(filename=str(run.figures["noise_curves"])))
+    print(f"{run.name}: a policy {run.summary.get('break_rule', '')}")
+    for line in run.summary.get("break_lines", {}).values():
+        print(line)
+if not runs:
+    print("no noise-curve results here (a folder whose config.json says study noise_curves): run "
+          "`python experiments/noise_curves.py --quickstart results/quickstart "
+          "--out results/noise_curves` and open both folders, "
+          "DEXJAX_RESULTS=results/quickstart:results/noise_curves")"""),
     md("## Error vs training epochs"),
     code("""\
 by_epoch = res.runs_with("episodes", ["epoch"])
