@@ -18,10 +18,13 @@ from dexjax.retarget import (
     hand_frame,
     retarget,
     retarget_batch,
-    solve_sequence,
+    solve_frame,
+    solve_sequences,
+    stacked_fingers,
 )
 from dexjax.retarget.chain import finger_chain_jacobian
-from dexjax.retarget.pipeline import bridge_affected
+from dexjax.ik import box_starts
+from dexjax.retarget.pipeline import bridge_affected, prepare_motion, sequence_targets
 from dexjax.retarget.plots import plot_retarget_strip
 from dexjax.spaces import (
     FINGER_JOINTS,
@@ -44,10 +47,9 @@ def hand():
 @pytest.fixture(scope="module")
 def solve_cold(hand):
     """Independent frames, each from the multi-start cold solve: [N, F, C, 3] -> solutions."""
-    fn = jax.jit(
-        jax.vmap(lambda tgt: jax.tree.map(lambda a: a[0], solve_sequence(hand, tgt[None], CFG)))
+    return jax.jit(
+        lambda tgt: jax.tree.map(lambda a: a[:, 0], solve_sequences(hand, tgt[:, None], CFG))
     )
-    return fn
 
 
 @pytest.fixture(scope="module")
@@ -114,6 +116,64 @@ def test_chain_jacobian_matches_fk_and_central_differences(hand, finger):
         )
         np.testing.assert_allclose(jac, fd, atol=3e-5)
         assert np.abs(jac).max() > 0.01
+
+
+def _per_frame_path(hand, targets, cfg):
+    """The solve as the previous solver ran it: ``solve_frame`` (dexjax.ik.solve, forward-mode
+    Jacobians of dexjax.hand.kinematics, all fingers of a frame synchronised) in one lax.scan:
+    frame 0 from the starts (per finger the lowest stage-1 cost), then each frame warm-started
+    from the previous one. targets [T, F, C, 3] -> (q [T, 16], tip residual [T, F])."""
+    fingers = stacked_fingers(hand)
+    joint_finger = np.array([f for f, n in enumerate(FINGERS) for _ in FINGER_JOINTS[n]])
+
+    def frame(q_init, tgt, warm, budget):
+        return solve_frame(hand, fingers, tgt, q_init, warm, cfg, budget)
+
+    starts = box_starts(hand.lower, hand.upper, cfg.num_starts).astype(targets.dtype)
+    first = jax.vmap(lambda q: frame(q, targets[0], False, cfg.first_frame_iters))(starts)
+    cost = jnp.where(jnp.isnan(first.cost), jnp.inf, first.cost)
+    best = jnp.argmin(cost, axis=0)  # [F], ties: the first start
+    q0 = first.q[best[joint_finger], jnp.arange(16)]
+    err0 = first.tip_residual[best, jnp.arange(len(FINGERS))]
+
+    def step(q, tgt):
+        sol = frame(q, tgt, True, cfg.lm.max_iters)
+        return sol.q, (sol.q, sol.tip_residual)
+
+    _, (q, err) = jax.lax.scan(step, q0, targets[1:])
+    return jnp.concatenate([q0[None], q]), jnp.concatenate([err0[None], err])
+
+
+@pytest.mark.slow  # compiles the per-frame path (~25 s on 2 cores)
+def test_solver_equals_the_per_frame_path_on_the_real_sequence(hand, real_motion, real_traj):
+    # The sequence solver (closed-form chain, each finger at its own pace) against the previous
+    # solver's path on the real sequence. Where both reach the fingertip (< 0.01 mm) the 3-DoF
+    # fingers agree to 1e-4 rad (p99; a few frames near a singular pose differ more). The
+    # thumb's redundant direction is set by where stage 1 stops (ftol), so its result moves with
+    # rounding alone: the per-frame path against itself with reordered float32 sums differed by
+    # up to 1.6e-3 rad on 212 of its 384 reached frames; hence the thumb's bound.
+    prep = prepare_motion(real_motion, CFG)
+    targets, _ = jax.jit(sequence_targets)(
+        hand, jnp.asarray(prep.keypoints, jnp.float32), jnp.asarray(prep.human_lengths, jnp.float32)
+    )
+    path = jax.jit(_per_frame_path, static_argnums=2)
+    q_ref, err_ref = (np.asarray(a) for a in path(hand, targets, CFG))
+    q, err = real_traj.actions[:, :16], real_traj.extras["fingertip_residual"]
+    for f, name in enumerate(FINGERS):
+        idx = list(FINGER_JOINTS[name])
+        reached = (err[:, f] < 1e-5) & (err_ref[:, f] < 1e-5)
+        d = np.abs(q[reached][:, idx] - q_ref[reached][:, idx]).max(axis=1)
+        print(
+            f"{name}: {reached.sum()} frames reached by both, |dq| median {np.median(d):.1e}, p99 "
+            f"{np.percentile(d, 99):.1e}, max {d.max():.1e} rad; reached by one only: "
+            f"{((err[:, f] < 1e-5) != (err_ref[:, f] < 1e-5)).sum()}"
+        )
+        assert reached.sum() >= 0.9 * (err_ref[:, f] < 1e-5).sum()
+        if name == "thumb":
+            assert np.median(d) <= 1e-3 and d.max() <= 5e-3
+        else:
+            assert np.median(d) <= 1e-5 and np.percentile(d, 99) <= 1e-4 and d.max() <= 1e-3
+    np.testing.assert_allclose(np.median(err, axis=0), np.median(err_ref, axis=0), atol=1e-5)
 
 
 def test_unreachable_target_gives_nearest_feasible_pose(hand, solve_cold):

@@ -112,17 +112,33 @@ class LMResult:
 
 @struct.dataclass
 class LMState:
-    """The carry of the LM loop."""
+    """The state of one LM solve between iterations, in normal-equation form.
 
-    x: jnp.ndarray  # [N]
-    r: jnp.ndarray  # [M]
-    jac: jnp.ndarray  # [M, N]
-    cost: jnp.ndarray  # []
-    mu: jnp.ndarray  # [] damping
-    nu: jnp.ndarray  # [] damping growth factor
-    it: jnp.ndarray  # [] int32
-    converged: jnp.ndarray  # [] bool
-    failed: jnp.ndarray  # [] bool, the damping overflowed
+    Unknowns lie on the leading axis and any trailing axes are a batch (``[N, ...]``), so the
+    step functions ``lm_start``, ``lm_propose`` and ``lm_update`` serve one problem (``solve``,
+    vmapped by its callers) and structure-of-arrays batches alike (dexjax.retarget.solve, where
+    a trailing batch axis keeps every operation elementwise and vectorised).
+
+    Attributes:
+        x: [N, ...] accepted point, inside the bounds.
+        cost: [...] 0.5 * ||r(x)||^2.
+        grad: [N, ...] J^T r at x.
+        jtj: [N, N, ...] J^T J at x.
+        mu: [...] damping. nu: [...] damping growth factor.
+        it: [...] int32, iterations done.
+        converged: [...] bool, a stopping test (module docstring) is met.
+        failed: [...] bool, the damping overflowed.
+    """
+
+    x: jnp.ndarray
+    cost: jnp.ndarray
+    grad: jnp.ndarray
+    jtj: jnp.ndarray
+    mu: jnp.ndarray
+    nu: jnp.ndarray
+    it: jnp.ndarray
+    converged: jnp.ndarray
+    failed: jnp.ndarray
 
 
 def value_and_jacfwd(fn: ResidualFn, x: jnp.ndarray, *args) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -145,13 +161,13 @@ def value_and_jacfwd(fn: ResidualFn, x: jnp.ndarray, *args) -> tuple[jnp.ndarray
 
 
 def spd_solve(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
-    """Solve ``a x = b`` for a symmetric positive definite ``a`` [N, N], ``b`` [N].
+    """Solve ``a x = b`` for a symmetric positive definite ``a`` [N, N, ...], ``b`` [N, ...].
 
     For N <= 16 the Cholesky factorisation and the two triangular solves are unrolled into scalar
-    elementwise operations (fast and vmap-friendly for the tiny systems of IK); larger N uses
-    ``jax.scipy.linalg.cho_solve``.
+    elementwise operations (fast and vmap-friendly for the tiny systems of IK), and trailing axes
+    are a batch of systems; larger N uses ``jax.scipy.linalg.cho_solve`` (no batch axes).
     """
-    n = a.shape[-1]
+    n = a.shape[0]
     if n > _CHOLESKY_UNROLL_MAX:
         return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a), b)
     low = [[None] * n for _ in range(n)]
@@ -183,9 +199,98 @@ def _free_mask(x, g, lower, upper) -> jnp.ndarray:
     return ~(at_low | at_up)
 
 
-def _is_done(state: LMState, g, lower, upper, cfg: LMConfig) -> jnp.ndarray:
-    pg = projected_gradient(state.x, g, lower, upper)
-    return (state.cost <= cfg.cost_tol) | (jnp.max(jnp.abs(pg)) <= cfg.gtol)
+def _eye(n: int, like: jnp.ndarray) -> jnp.ndarray:
+    """[N, N, 1, ...]: the identity with a singleton axis for each batch axis of ``like``."""
+    return jnp.eye(n, dtype=like.dtype).reshape(n, n, *([1] * (like.ndim - 1)))
+
+
+def _norm(v: jnp.ndarray) -> jnp.ndarray:
+    """Euclidean norm over the leading axis: [N, ...] -> [...]."""
+    return jnp.sqrt(jnp.sum(v * v, axis=0))
+
+
+def _is_done(x, cost, grad, lower, upper, cfg: LMConfig) -> jnp.ndarray:
+    pg = projected_gradient(x, grad, lower, upper)
+    return (cost <= cfg.cost_tol) | (jnp.max(jnp.abs(pg), axis=0) <= cfg.gtol)
+
+
+def lm_start(x, cost, grad, jtj, lower, upper, cfg: LMConfig) -> LMState:
+    """The state before the first iteration, from the cost, J^T r and J^T J at the start x.
+
+    Args:
+        x: [N, ...] start inside the bounds. cost: [...]. grad: [N, ...]. jtj: [N, N, ...].
+        lower, upper: [N, ...] (the shape of x). cfg: settings.
+
+    Returns:
+        LMState with Nielsen's initial damping ``tau * max(diag(J^T J))``; ``converged`` is set
+        when the start already meets the cost or gradient test.
+    """
+    diag = jnp.stack([jtj[i, i] for i in range(x.shape[0])])
+    mu = cfg.tau * jnp.maximum(jnp.max(diag, axis=0), jnp.finfo(x.dtype).tiny)
+    return LMState(
+        x=x,
+        cost=cost,
+        grad=grad,
+        jtj=jtj,
+        mu=mu,
+        nu=jnp.full_like(mu, 2.0),
+        it=jnp.zeros(mu.shape, jnp.int32),
+        converged=_is_done(x, cost, grad, lower, upper, cfg),
+        failed=jnp.zeros(mu.shape, bool),
+    )
+
+
+def lm_running(s: LMState, budget: int | jnp.ndarray) -> jnp.ndarray:
+    """[...] bool: neither converged nor failed, and iterations left in the budget."""
+    return (s.it < budget) & ~s.converged & ~s.failed
+
+
+def lm_propose(s: LMState, lower, upper) -> jnp.ndarray:
+    """The trial point of the next iteration: the damped Gauss-Newton step on the free variables,
+    clipped into the box (module docstring). [N, ...]."""
+    n = s.x.shape[0]
+    free = _free_mask(s.x, s.grad, lower, upper).astype(s.x.dtype)
+    eye = _eye(n, s.x)
+    a = (s.jtj + s.mu * eye) * free[:, None] * free[None, :] + eye * (1.0 - free)[:, None]
+    return jnp.clip(s.x + spd_solve(a, -s.grad * free), lower, upper)
+
+
+def lm_update(
+    s: LMState, x_new, cost_new, grad_new, jtj_new, lower, upper, cfg: LMConfig
+) -> tuple[LMState, jnp.ndarray]:
+    """Accept or reject the trial point ``x_new`` (``lm_propose``) given the cost, J^T r and
+    J^T J there; update the damping and the stopping tests.
+
+    Returns:
+        (the new LMState, accept [...] bool). Callers that carry more (the residual, keypoints)
+        select it with ``accept``.
+    """
+    h = x_new - s.x
+    jtj_h = jnp.sum(s.jtj * h[None], axis=1)
+    predicted = -(jnp.sum(s.grad * h, axis=0) + 0.5 * jnp.sum(h * jtj_h, axis=0))
+    actual = s.cost - cost_new
+    rho = actual / jnp.where(predicted > 0, predicted, 1.0)
+    accept = (predicted > 0) & (rho > 0) & jnp.isfinite(cost_new)
+    small_step = _norm(h) <= cfg.xtol * (_norm(s.x) + cfg.xtol)
+    mu_acc = s.mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+    x = jnp.where(accept, x_new, s.x)
+    cost = jnp.where(accept, cost_new, s.cost)
+    grad = jnp.where(accept, grad_new, s.grad)
+    mu = jnp.where(accept, mu_acc, s.mu * s.nu)
+    small_gain = accept & (actual <= cfg.ftol * s.cost)
+    done = _is_done(x, cost, grad, lower, upper, cfg) | small_step | small_gain
+    new = LMState(
+        x=x,
+        cost=cost,
+        grad=grad,
+        jtj=jnp.where(accept, jtj_new, s.jtj),
+        mu=mu,
+        nu=jnp.where(accept, 2.0, 2.0 * s.nu),
+        it=s.it + 1,
+        converged=done,
+        failed=mu > _MU_MAX,
+    )
+    return new, accept
 
 
 def solve(
@@ -220,60 +325,30 @@ def solve(
     x0 = x0.astype(dtype)
     lower = jnp.broadcast_to(jnp.asarray(lower, dtype), x0.shape)
     upper = jnp.broadcast_to(jnp.asarray(upper, dtype), x0.shape)
-    n = x0.shape[0]
     x0 = jnp.clip(x0, lower, upper)
 
     if jac_fn is None:
         jac_fn = functools.partial(value_and_jacfwd, residual_fn)
+
+    def normal_equations(r, jac):
+        return 0.5 * jnp.sum(r * r), jac.T @ r, jac.T @ jac
+
     r0, j0 = jac_fn(x0, *args)
-    jtj0 = j0.T @ j0
-    mu0 = cfg.tau * jnp.maximum(jnp.max(jnp.diag(jtj0)), jnp.finfo(dtype).tiny)
-    state = LMState(
-        x=x0,
-        r=r0,
-        jac=j0,
-        cost=0.5 * jnp.sum(r0 * r0),
-        mu=mu0,
-        nu=jnp.asarray(2.0, dtype),
-        it=jnp.asarray(0, jnp.int32),
-        converged=jnp.asarray(False),
-        failed=jnp.asarray(False),
-    )
-    state = state.replace(converged=_is_done(state, j0.T @ r0, lower, upper, cfg))
-    eye = jnp.eye(n, dtype=dtype)
+    state = lm_start(x0, *normal_equations(r0, j0), lower, upper, cfg)
     budget = cfg.max_iters if max_iters is None else max_iters
 
-    def cond(s: LMState):
-        return (s.it < budget) & ~s.converged & ~s.failed
-
-    def body(s: LMState) -> LMState:
-        g = s.jac.T @ s.r
-        jtj = s.jac.T @ s.jac
-        free = _free_mask(s.x, g, lower, upper).astype(dtype)
-        a = (jtj + s.mu * eye) * free[:, None] * free[None, :] + jnp.diag(1.0 - free)
-        h_lm = spd_solve(a, -g * free)
-        x_new = jnp.clip(s.x + h_lm, lower, upper)
-        h = x_new - s.x
+    def body(carry):
+        s, r, _ = carry
+        x_new = lm_propose(s, lower, upper)
         r_new, j_new = jac_fn(x_new, *args)
-        cost_new = 0.5 * jnp.sum(r_new * r_new)
-        predicted = -(g @ h + 0.5 * h @ (jtj @ h))
-        actual = s.cost - cost_new
-        rho = actual / jnp.where(predicted > 0, predicted, 1.0)
-        accept = (predicted > 0) & (rho > 0) & jnp.isfinite(cost_new)
-        small_step = jnp.linalg.norm(h) <= cfg.xtol * (jnp.linalg.norm(s.x) + cfg.xtol)
-        mu_acc = s.mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-        s_acc = s.replace(
-            x=x_new, r=r_new, jac=j_new, cost=cost_new, mu=mu_acc, nu=jnp.asarray(2.0, dtype)
-        )
-        s_rej = s.replace(mu=s.mu * s.nu, nu=2.0 * s.nu)
-        s_new = jax.tree.map(lambda a_, b_: jnp.where(accept, a_, b_), s_acc, s_rej)
-        small_gain = accept & (actual <= cfg.ftol * s.cost)
-        done = _is_done(s_new, s_new.jac.T @ s_new.r, lower, upper, cfg) | small_step | small_gain
-        return s_new.replace(it=s.it + 1, converged=done, failed=s_new.mu > _MU_MAX)
+        s_new, accept = lm_update(s, x_new, *normal_equations(r_new, j_new), lower, upper, cfg)
+        return s_new, jnp.where(accept, r_new, r), None
 
-    state = jax.lax.while_loop(cond, body, state)
+    state, r, _ = jax.lax.while_loop(
+        lambda c: lm_running(c[0], budget), body, (state, r0, None)
+    )
     return LMResult(
-        x=state.x, residual=state.r, cost=state.cost, iterations=state.it, converged=state.converged
+        x=state.x, residual=r, cost=state.cost, iterations=state.it, converged=state.converged
     )
 
 

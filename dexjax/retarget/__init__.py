@@ -16,7 +16,13 @@ from dexjax.retarget.pipeline import (
     retarget_batch,
     robot_reference,
 )
-from dexjax.retarget.solve import FrameSolution, solve_frame, solve_sequence, stacked_fingers
+from dexjax.retarget.solve import (
+    FrameSolution,
+    solve_frame,
+    solve_sequence,
+    solve_sequences,
+    stacked_fingers,
+)
 
 __all__ = [
     "FrameSolution",
@@ -34,5 +40,6 @@ __all__ = [
     "robot_reference",
     "solve_frame",
     "solve_sequence",
+    "solve_sequences",
     "stacked_fingers",
 ]

@@ -16,7 +16,8 @@ Steps for each sequence:
 2. Human finger lengths calibrated per sequence (dexjax.retarget.mapping).
 3. On the device, one jitted program for the whole batch (``vmap`` over sequences): the hand
    frame and per-finger scaled palm-frame targets of every frame, the per-finger IK along time
-   (``lax.scan``, warm starts; dexjax.retarget.solve), the palm's world pose, the 25-D actions.
+   of the whole batch (warm starts; dexjax.retarget.solve.solve_sequences), the palm's world
+   pose, the 25-D actions.
 
 Sequences of one batch are padded to a common length (a multiple of ``length_bucket``, repeating
 the last frame) and cut back afterwards.
@@ -45,7 +46,7 @@ from dexjax.retarget.mapping import (
     palm_pose,
     palm_size,
 )
-from dexjax.retarget.solve import solve_sequence
+from dexjax.retarget.solve import solve_sequences
 from dexjax.spaces import FINGERS, NUM_HAND_JOINTS, make_action, quat_to_matrix
 
 _MIN_FINGER_LENGTH = 0.01  # metres; a shorter human finger chain is a broken input
@@ -201,8 +202,36 @@ def prepare_motion(motion: HandMotion, cfg: RetargetConfig) -> PreparedMotion:
     )
 
 
+def sequence_targets(hand, keypoints, human_lengths):
+    """Per-frame palm-frame finger targets [T, F, C, 3] and human hand frames [T, 3, 3] of one
+    sequence (keypoints [T, 21, 3], human_lengths [F] metres)."""
+    ref = robot_reference(hand)
+    scales = ref.lengths / human_lengths
+    return jax.vmap(finger_targets, in_axes=(0, None, None, None))(
+        keypoints, scales, ref.bases, ref.frame
+    )
+
+
+def _retarget_batch(hand, keypoints, wrist_pos, wrist_quat, human_lengths, cfg: RetargetConfig):
+    """The device part for B sequences (pure JAX): every array argument with a leading B axis;
+    the IK of the whole batch is one call of ``solve_sequences``."""
+    ref = robot_reference(hand)
+    targets, a_h = jax.vmap(lambda k, n: sequence_targets(hand, k, n))(keypoints, human_lengths)
+    sol = solve_sequences(hand, targets, cfg)
+    pose = jax.vmap(jax.vmap(palm_pose, in_axes=(0, 0, 0, 0, None)), in_axes=(0, 0, 0, 0, None))
+    pos, rot = pose(keypoints, wrist_pos, quat_to_matrix(wrist_quat), a_h, ref.frame)
+    return {
+        "actions": make_action(sol.q, pos, rot),
+        "fingertip_residual": sol.tip_residual,
+        "converged": sol.converged,
+        "iterations": sol.iterations,
+        "targets": targets,
+    }
+
+
 def retarget_arrays(hand, keypoints, wrist_pos, wrist_quat, human_lengths, cfg: RetargetConfig):
-    """The device part for one sequence (pure JAX; vmap over sequences, jit at the caller).
+    """The device part for one sequence (pure JAX; jit at the caller; for a batch use
+    ``retarget_arrays_batch``, which solves the sequences together).
 
     Args:
         hand: HandKinematics.
@@ -215,33 +244,18 @@ def retarget_arrays(hand, keypoints, wrist_pos, wrist_quat, human_lengths, cfg: 
         dict with actions [T, A], fingertip_residual [T, F] metres, converged [T, F] bool,
         iterations [T, F] int32, targets [T, F, C, 3] palm frame metres.
     """
-    ref = robot_reference(hand)
-    scales = ref.lengths / human_lengths
-    targets, a_h = jax.vmap(finger_targets, in_axes=(0, None, None, None))(
-        keypoints, scales, ref.bases, ref.frame
-    )
-    sol = solve_sequence(hand, targets, cfg)
-    pos, rot = jax.vmap(palm_pose, in_axes=(0, 0, 0, 0, None))(
-        keypoints, wrist_pos, quat_to_matrix(wrist_quat), a_h, ref.frame
-    )
-    return {
-        "actions": make_action(sol.q, pos, rot),
-        "fingertip_residual": sol.tip_residual,
-        "converged": sol.converged,
-        "iterations": sol.iterations,
-        "targets": targets,
-    }
+    args = (keypoints, wrist_pos, wrist_quat, human_lengths)
+    out = _retarget_batch(hand, *(jnp.asarray(a)[None] for a in args), cfg)
+    return jax.tree.map(lambda a: a[0], out)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def retarget_arrays_batch(
     hand, keypoints, wrist_pos, wrist_quat, human_lengths, cfg: RetargetConfig
 ):
-    """``retarget_arrays`` vmapped over a leading B axis of every array argument, jitted once
-    per (shapes, cfg)."""
-    return jax.vmap(lambda k, p, q, n: retarget_arrays(hand, k, p, q, n, cfg))(
-        keypoints, wrist_pos, wrist_quat, human_lengths
-    )
+    """``retarget_arrays`` of B sequences at once (a leading B axis on every array argument),
+    jitted once per (shapes, cfg)."""
+    return _retarget_batch(hand, keypoints, wrist_pos, wrist_quat, human_lengths, cfg)
 
 
 def _pad_time(x: np.ndarray, length: int) -> np.ndarray:

@@ -26,12 +26,19 @@ stages that are one ``lax.scan`` over the same compiled LM loop:
 
 The four 3-DoF fingers are one vmapped solve (``stacked_fingers``); the thumb is another.
 
-Along a sequence (``solve_sequence``) one ``lax.scan`` runs over S + T - 1 steps of the same
-body: the first S steps try the first frame from S starts spread over the joint limits (with the
-larger first-frame budget) and keep, per finger, the start with the lowest stage-1 keypoint
-cost; every later frame starts from the previous frame's solution. One scan body means one
-compiled LM loop per finger group, which keeps the compile time down. Everything is written for
-one sequence and vmapped by the caller.
+Along sequences (``solve_sequences``, B at once) every finger of every sequence is a *slot*
+that runs through its frames at its own pace, all slots in one ``lax.while_loop`` per finger
+structure (thumb; the four 3-DoF fingers) whose problems lie on a trailing axis, so that every
+operation is elementwise (structure of arrays; dexjax.retarget.chain's closed-form kinematics,
+dexjax.ik's LM step functions). Each loop iteration evaluates each slot's kinematics once; a slot
+that finishes a stage or a frame goes on with the next one in the same iteration, so no finger
+waits for the slowest problem of the batch (a synchronised batch runs every frame for as many
+iterations as its slowest member needs). Frame 0 is solved first, from ``cfg.num_starts``
+starts spread over the joint limits as extra slots (with the larger first-frame budget),
+keeping per finger the start with the lowest stage-1 keypoint cost; every later frame starts
+from the previous frame's solution. ``solve_frame`` is the same solve for one frame with the
+generic ``dexjax.ik.solve`` (forward-mode Jacobians of dexjax.hand.kinematics), as the
+previous, synchronised solver ran it; the tests compare the two.
 """
 
 from __future__ import annotations
@@ -44,8 +51,8 @@ import numpy as np
 from flax import struct
 
 from dexjax.hand.kinematics import finger_forward
-from dexjax.ik import box_starts, solve
-from dexjax.retarget.chain import finger_chain_jacobian
+from dexjax.ik import LMState, box_starts, lm_propose, lm_running, lm_start, lm_update, solve
+from dexjax.retarget.chain import ChainConstants, chain_constants, chain_forward
 from dexjax.retarget.config import RetargetConfig
 from dexjax.spaces import FINGER_JOINTS, FINGER_KEYPOINTS, FINGERS, NUM_HAND_JOINTS
 
@@ -99,17 +106,7 @@ def _finger_residual(q, hand, targets, weights, q_ref, w_reg, *, finger):
     return jnp.concatenate([r_kp, w_reg * (q - q_ref)])
 
 
-def _finger_residual_and_jac(q, hand, targets, weights, q_ref, w_reg, *, finger):
-    """``_finger_residual`` and its Jacobian [3 (C - 1) + n, n] from the analytic chain."""
-    kp, dkp = finger_chain_jacobian(hand, finger, q)
-    n = q.shape[0]
-    r_kp = (weights[:, None] * (kp[1:] - targets[1:])).reshape(-1)
-    j_kp = (weights[:, None, None] * dkp[1:]).reshape(-1, n)
-    r = jnp.concatenate([r_kp, w_reg * (q - q_ref)])
-    return r, jnp.concatenate([j_kp, w_reg * jnp.eye(n, dtype=q.dtype)])
-
-
-def _stage_weights(finger: str, cfg: RetargetConfig) -> tuple[float, float]:
+def stage_weights(finger: str, cfg: RetargetConfig) -> tuple[float, float]:
     """(intermediate keypoint weight, temporal pull weight) of a finger's first stage."""
     if finger == "thumb":
         return cfg.thumb_keypoint_weight, cfg.thumb_joint_weight
@@ -120,13 +117,14 @@ def temporal_weight(tip_start, tip_target, w_q: float, cfg: RetargetConfig) -> j
     """The stage-1 temporal pull (m/rad) of a warm frame, grown with the start's fingertip error.
 
     Args:
-        tip_start: [3] fingertip at the start (the previous frame's pose), palm frame, metres.
-        tip_target: [3] this frame's fingertip target, metres.
+        tip_start: [3, ...] fingertip at the start (the previous frame's pose), palm frame, metres
+            (trailing axes: a batch).
+        tip_target: [3, ...] this frame's fingertip target, metres.
         w_q: the finger's configured pull, m/rad.
         cfg: settings (``pull_error_scale`` metres, ``pull_max_factor``).
 
     Returns:
-        [] ``w_q * clip(|tip_start - tip_target| / pull_error_scale, 1, pull_max_factor)``.
+        [...] ``w_q * clip(|tip_start - tip_target| / pull_error_scale, 1, pull_max_factor)``.
         The fingertip term's pull on an ill-determined joint grows with the distance to the
         target (its curvature along the abduction of a curled finger is about lever arm x
         error), so a fixed pull that is enough near the target lets a target centimetres out of
@@ -135,8 +133,8 @@ def temporal_weight(tip_start, tip_target, w_q: float, cfg: RetargetConfig) -> j
         targets. ``pull_error_scale = 0`` disables the growth.
     """
     if cfg.pull_error_scale == 0:
-        return jnp.asarray(w_q, tip_start.dtype)
-    err = jnp.linalg.norm(tip_start - tip_target)
+        return jnp.full(tip_start.shape[1:], w_q, tip_start.dtype)
+    err = jnp.sqrt(jnp.sum((tip_start - tip_target) ** 2, axis=0))
     return w_q * jnp.clip(err / cfg.pull_error_scale, 1.0, cfg.pull_max_factor)
 
 
@@ -144,13 +142,14 @@ def limit_polish(q_start, q_stage1, q_polish, warm, cfg: RetargetConfig) -> jnp.
     """The polish (stage 2) pose with its step from the stage-1 pose limited, joint by joint.
 
     Args:
-        q_start: [n] the stage-1 start (the previous frame's pose on warm frames), radians.
-        q_stage1: [n] stage-1 pose. q_polish: [n] polish pose.
-        warm: [] bool, the frame was warm-started from the previous frame.
+        q_start: [n, ...] the stage-1 start (the previous frame's pose on warm frames), radians
+            (trailing axes: a batch).
+        q_stage1: [n, ...] stage-1 pose. q_polish: [n, ...] polish pose.
+        warm: [...] bool, the frame was warm-started from the previous frame.
         cfg: settings (``polish_max_step`` radians, ``polish_step_ratio``).
 
     Returns:
-        [n] on warm frames ``q_stage1 + clip(q_polish - q_stage1, -a, a)`` with
+        [n, ...] on warm frames ``q_stage1 + clip(q_polish - q_stage1, -a, a)`` with
         ``a = polish_step_ratio * |q_stage1 - q_start| + polish_max_step``; ``q_polish`` on cold
         frames. Where the fingertip determines a joint well, the temporally regularised stage 1
         already takes most of the step and the polish finishes it within the limit; a polish that
@@ -198,8 +197,7 @@ def solve_finger(
     lower, upper = hand.lower[idx], hand.upper[idx]
     dtype = targets.dtype
     fn = functools.partial(_finger_residual, finger=finger)
-    jac_fn = functools.partial(_finger_residual_and_jac, finger=finger)
-    w_k, w_q = _stage_weights(finger, cfg)
+    w_k, w_q = stage_weights(finger, cfg)
 
     def body(x, inp):
         w, w_reg = inp
@@ -217,7 +215,6 @@ def solve_finger(
             x,
             w_reg,
             max_iters=max_iters,
-            jac_fn=jac_fn,
         )
         return res.x, (res.x, res.converged, res.iterations, _keypoint_cost(res))
 
@@ -328,45 +325,348 @@ def _keep_better(best: FrameSolution, new: FrameSolution) -> FrameSolution:
     )
 
 
-def solve_sequence(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSolution:
-    """IK along a sequence: S starts on frame 0, then warm starts (one ``lax.scan``).
+@struct.dataclass
+class _Slots:
+    """The carry of ``_solve_slots``: P independent finger chains, each at its own frame and
+    stage (problems on the trailing axis; K evaluated keypoints, n joints, T frames).
+
+    Attributes:
+        t: [P] int32 frame being solved (T once the slot is done).
+        mode: [P] int32: 0 stage 1, 1 polish, 2 pick the pose (evaluates the limited polish),
+            3 done.
+        lm: LMState of the current stage ([n, P] ...).
+        kp, jac: [K, 3, P], [K, 3, n, P] keypoints and Jacobian at ``lm.x``.
+        q_ref: [n, P] the current stage's pull reference. w_reg: [P] its weight, m/rad.
+        x0: [n, P] the frame's start.
+        x1, kp1, jac1: the stage-1 pose and its keypoints and Jacobian.
+        e1: [P] its fingertip residual, m. conv1: [P]. it1: [P] int32. cost1: [P] keypoint cost.
+        out_q: [n, T, P] rad. out_err: [T, P] m. out_conv: [T, P]. out_it: [T, P]. out_cost:
+            [T, P] m^2: the per-frame results.
+    """
+
+    t: jnp.ndarray
+    mode: jnp.ndarray
+    lm: LMState
+    kp: jnp.ndarray
+    jac: jnp.ndarray
+    q_ref: jnp.ndarray
+    w_reg: jnp.ndarray
+    x0: jnp.ndarray
+    x1: jnp.ndarray
+    kp1: jnp.ndarray
+    jac1: jnp.ndarray
+    e1: jnp.ndarray
+    conv1: jnp.ndarray
+    it1: jnp.ndarray
+    cost1: jnp.ndarray
+    out_q: jnp.ndarray
+    out_err: jnp.ndarray
+    out_conv: jnp.ndarray
+    out_it: jnp.ndarray
+    out_cost: jnp.ndarray
+
+
+def _select(mask, new, old):
+    """Per slot (mask [P]), ``new`` where True, else ``old`` (matching pytrees, P trailing)."""
+    return jax.tree.map(lambda a, b: jnp.where(mask, a, b), new, old)
+
+
+def _normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg):
+    """Cost, J^T r and J^T J of ``r = [w_k (kp_k - tgt_k) for each keypoint, w_reg (x - q_ref)]``.
+
+    Args:
+        kp: [K, 3, P] m. jac: [K, 3, n, P] m/rad. tgt: [K, 3, P] m. wsq: [K, P] squared weights.
+        x, q_ref: [n, P] rad. w_reg: [P] m/rad.
+
+    Returns:
+        (cost [P] m^2, grad [n, P], jtj [n, n, P], keypoint cost [P] m^2 without the pull).
+    """
+    err = kp - tgt
+    werr = wsq[:, None] * err
+    kp_cost = 0.5 * jnp.sum(werr * err, axis=(0, 1))
+    pull = x - q_ref
+    w2 = w_reg * w_reg
+    cost = kp_cost + 0.5 * w2 * jnp.sum(pull * pull, axis=0)
+    grad = jnp.sum(jac * werr[:, :, None], axis=(0, 1)) + w2 * pull
+    n = x.shape[0]
+    wjac = wsq[:, None, None] * jac
+    jtj = jnp.stack([jnp.sum(wjac[:, :, i : i + 1] * jac, axis=(0, 1)) for i in range(n)])
+    return cost, grad, jtj + w2 * jnp.eye(n, dtype=x.dtype)[:, :, None], kp_cost
+
+
+def _tip_error(kp, tgt):
+    """[P] distance of the fingertip (the last evaluated keypoint) to its target, m."""
+    d = kp[-1] - tgt[-1]
+    return jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+
+
+def _solve_slots(
+    consts: ChainConstants,
+    targets: jnp.ndarray,
+    x_init: jnp.ndarray,
+    lower: jnp.ndarray,
+    upper: jnp.ndarray,
+    weights: tuple[tuple[float, ...], tuple[float, ...]],
+    keypoints: tuple[int, ...],
+    w_q: float,
+    warm: bool,
+    budget: int,
+    cfg: RetargetConfig,
+) -> _Slots:
+    """Solve P finger chains along their frames, each chain at its own pace (module docstring).
+
+    One ``lax.while_loop`` iteration evaluates every slot's kinematics once: at its LM trial
+    point, or (mode 2) at its limited polish pose; the stage changes that need no new
+    kinematics (a stage's end, the next stage's or frame's start) follow in the same iteration.
+    A slot that finishes a frame starts its next one at once, so no slot waits for the slowest
+    problem of a batch, and the loop runs about as many iterations as the busiest slot needs.
+
+    Args:
+        consts: ChainConstants with a trailing P axis.
+        targets: [K, 3, T, P] palm-frame targets of the evaluated keypoints, m.
+        x_init: [n, P] start of frame 0, rad.
+        lower, upper: [n, P] joint limits, rad.
+        weights: static (stage 1, polish) weights of the evaluated keypoints.
+        keypoints: static chain indices evaluated (the tip last).
+        w_q: the temporal pull of stage 1 on warm frames, m/rad.
+        warm: static; frame 0 starts from the previous frame's pose (pull and polish limit), and
+            so does every later frame.
+        budget: LM iterations per stage. cfg: settings.
+
+    Returns:
+        the final _Slots; its ``out_*`` hold the per-frame results.
+    """
+    n, p = x_init.shape
+    t_max = targets.shape[2]
+    dtype = x_init.dtype
+    iota = jnp.arange(p)
+    wsq1, wsq2 = (jnp.asarray(w, dtype)[:, None] ** 2 for w in weights)
+
+    def frame_targets(t):
+        return targets[:, :, jnp.minimum(t, t_max - 1), iota]
+
+    def start_frame(s: _Slots, mask, x0, kp, jac, t) -> _Slots:
+        tgt = frame_targets(t)
+        w_pull = temporal_weight(kp[-1], tgt[-1], w_q, cfg) if warm else jnp.zeros(p, dtype)
+        eqs = _normal_equations(kp, jac, tgt, wsq1, x0, x0, w_pull)[:3]
+        lm = lm_start(x0, *eqs, lower, upper, cfg.lm)
+        new = s.replace(
+            t=t,
+            mode=jnp.where(t < t_max, 0, 3),
+            lm=lm,
+            kp=kp,
+            jac=jac,
+            q_ref=x0,
+            w_reg=w_pull,
+            x0=x0,
+        )
+        return _select(mask, new, s)
+
+    def advance(s: _Slots) -> _Slots:
+        """Stage ends and starts that need no kinematics: stage 1 -> polish -> pick."""
+        tgt = frame_targets(s.t)
+        done1 = (s.mode == 0) & ~lm_running(s.lm, budget)
+        *_, kp_cost = _normal_equations(s.kp, s.jac, tgt, wsq1, s.lm.x, s.q_ref, s.w_reg)
+        w_p = jnp.full(p, cfg.polish_weight, dtype)
+        eqs = _normal_equations(s.kp, s.jac, tgt, wsq2, s.lm.x, s.lm.x, w_p)[:3]
+        polish = s.replace(
+            mode=jnp.ones_like(s.mode),
+            lm=lm_start(s.lm.x, *eqs, lower, upper, cfg.lm),
+            q_ref=s.lm.x,
+            w_reg=w_p,
+            x1=s.lm.x,
+            kp1=s.kp,
+            jac1=s.jac,
+            e1=_tip_error(s.kp, tgt),
+            conv1=s.lm.converged,
+            it1=s.lm.it,
+            cost1=kp_cost,
+        )
+        s = _select(done1, polish, s)
+        done2 = (s.mode == 1) & ~lm_running(s.lm, budget)
+        return s.replace(mode=jnp.where(done2, 2, s.mode))
+
+    def body(s: _Slots) -> _Slots:
+        tgt = frame_targets(s.t)
+        iterating = s.mode < 2
+        picking = s.mode == 2
+        x_try = lm_propose(s.lm, lower, upper)
+        x_pick = limit_polish(s.x0, s.x1, s.lm.x, warm, cfg) if warm else s.lm.x
+        x_eval = jnp.where(picking, x_pick, x_try)
+        kp, jac = chain_forward(consts, x_eval, keypoints)
+        wsq = jnp.where(s.mode == 0, wsq1, wsq2)
+        eqs = _normal_equations(kp, jac, tgt, wsq, x_eval, s.q_ref, s.w_reg)[:3]
+        lm, accept = lm_update(s.lm, x_try, *eqs, lower, upper, cfg.lm)
+        accept = accept & iterating
+        s = s.replace(
+            lm=_select(iterating, lm, s.lm),
+            kp=jnp.where(accept, kp, s.kp),
+            jac=jnp.where(accept, jac, s.jac),
+        )
+        # pick: the (limited) polish where it brings the fingertip closer than stage 1 did
+        e2 = _tip_error(kp, tgt)
+        use2 = e2 <= s.e1
+        q = jnp.where(use2, x_pick, s.x1)
+        tw = jnp.minimum(s.t, t_max - 1)
+
+        def write(buf, value):
+            return buf.at[..., tw, iota].set(jnp.where(picking, value, buf[..., tw, iota]))
+
+        s = s.replace(
+            out_q=write(s.out_q, q),
+            out_err=write(s.out_err, jnp.where(use2, e2, s.e1)),
+            out_conv=write(s.out_conv, jnp.where(use2, s.lm.converged, s.conv1)),
+            out_it=write(s.out_it, s.it1 + s.lm.it),
+            out_cost=write(s.out_cost, s.cost1),
+        )
+        kp_q = jnp.where(use2, kp, s.kp1)
+        jac_q = jnp.where(use2, jac, s.jac1)
+        s = start_frame(s, picking, q, kp_q, jac_q, s.t + 1)
+        return advance(s)
+
+    kp0, jac0 = chain_forward(consts, x_init, keypoints)
+    zeros = jnp.zeros(p, dtype)
+    blank_lm = lm_start(
+        x_init, zeros, jnp.zeros_like(x_init), jnp.zeros((n, n, p), dtype), lower, upper, cfg.lm
+    )
+    s = _Slots(
+        t=jnp.zeros(p, jnp.int32),
+        mode=jnp.zeros(p, jnp.int32),
+        lm=blank_lm,
+        kp=kp0,
+        jac=jac0,
+        q_ref=x_init,
+        w_reg=zeros,
+        x0=x_init,
+        x1=x_init,
+        kp1=kp0,
+        jac1=jac0,
+        e1=zeros,
+        conv1=jnp.zeros(p, bool),
+        it1=jnp.zeros(p, jnp.int32),
+        cost1=zeros,
+        out_q=jnp.zeros((n, t_max, p), dtype),
+        out_err=jnp.zeros((t_max, p), dtype),
+        out_conv=jnp.zeros((t_max, p), bool),
+        out_it=jnp.zeros((t_max, p), jnp.int32),
+        out_cost=jnp.zeros((t_max, p), dtype),
+    )
+    s = advance(start_frame(s, jnp.ones(p, bool), x_init, kp0, jac0, jnp.zeros(p, jnp.int32)))
+    return jax.lax.while_loop(lambda s: jnp.any(s.mode != 3), body, s)
+
+
+def _solve_group(hand, fingers: tuple[str, ...], targets, cfg: RetargetConfig):
+    """Fingers of one structure (the thumb, or the four 3-DoF fingers) of B sequences.
+
+    Args:
+        fingers: names in FINGERS, all with the same chain structure and stage weights.
+        targets: [B, T, G, C, 3] their palm-frame targets, m (G = len(fingers)).
+
+    Returns:
+        (q [G, n, T, B] rad, tip residual, converged, iterations, stage-1 cost: [G, T, B]).
+    """
+    b, t_max, g = targets.shape[:3]
+    dtype = targets.dtype
+    w_k, w_q = stage_weights(fingers[0], cfg)
+    keypoints = (1, 2, 3) if w_k > 0 else (3,)
+    stage1 = tuple(w_k if c < 3 else 1.0 for c in keypoints)
+    polish = tuple(0.0 if c < 3 else 1.0 for c in keypoints)
+    joints = np.array([FINGER_JOINTS[f] for f in fingers])  # [G, n]
+    n = joints.shape[1]
+    per = [chain_constants(hand, f) for f in fingers]
+    consts = jax.tree.map(lambda *xs: jnp.stack(xs, axis=-1).astype(dtype), *per)
+
+    def slots(x, reps):  # [..., G] -> [..., reps * G * B], slot = (rep, finger, sequence)
+        return jnp.tile(jnp.repeat(x, b, axis=-1), reps)
+
+    tgt = targets[:, :, :, jnp.asarray(keypoints)].transpose(3, 4, 1, 2, 0)  # [K, 3, T, G, B]
+    tgt = tgt.reshape(*tgt.shape[:3], g * b)
+    lower = jnp.asarray(hand.lower, dtype)[joints.T]  # [n, G]
+    upper = jnp.asarray(hand.upper, dtype)[joints.T]
+    solve_kw = dict(weights=(stage1, polish), keypoints=keypoints, w_q=w_q, cfg=cfg)
+
+    # Frame 0 from S starts at once (S x G x B slots); per finger the start of the lowest
+    # stage-1 keypoint cost (ties: the earlier start), iterations summed over the starts.
+    s_num = cfg.num_starts
+    starts = box_starts(hand.lower, hand.upper, s_num).astype(dtype)[:, joints]  # [S, G, n]
+    x_starts = jnp.moveaxis(starts, -1, 0)  # [n, S, G]
+    x_starts = jnp.repeat(x_starts, b, axis=-1).reshape(n, s_num * g * b)
+    first = _solve_slots(
+        jax.tree.map(lambda c: slots(c, s_num), consts),
+        jnp.tile(tgt[:, :, :1], s_num),
+        x_starts,
+        slots(lower, s_num),
+        slots(upper, s_num),
+        warm=False,
+        budget=cfg.first_frame_iters,
+        **solve_kw,
+    )
+
+    def by_start(a):  # [..., 1, S * G * B] -> [S, ..., G * B]
+        return jnp.moveaxis(a[..., 0, :].reshape(*a.shape[:-2], s_num, g * b), -2, 0)
+
+    cost = by_start(first.out_cost)
+    best = jnp.argmin(jnp.where(jnp.isnan(cost), jnp.inf, cost), axis=0)  # [G * B]
+
+    def pick(a):
+        return jnp.take_along_axis(by_start(a), best[None, *([None] * (a.ndim - 2)), :], 0)[0]
+
+    fields = (first.out_q, first.out_err, first.out_conv, first.out_cost)
+    q0, err0, conv0, cost0 = (pick(a) for a in fields)
+    it0 = by_start(first.out_it).sum(0)
+    outs = [q0[:, None], err0[None], conv0[None], it0[None], cost0[None]]
+    if t_max > 1:
+        rest = _solve_slots(
+            consts=jax.tree.map(lambda c: slots(c, 1), consts),
+            targets=tgt[:, :, 1:],
+            x_init=q0,
+            lower=slots(lower, 1),
+            upper=slots(upper, 1),
+            warm=True,
+            budget=cfg.lm.max_iters,
+            **solve_kw,
+        )
+        outs = [
+            jnp.concatenate([a, r], axis=-2)
+            for a, r in zip(
+                outs, (rest.out_q, rest.out_err, rest.out_conv, rest.out_it, rest.out_cost)
+            )
+        ]
+    q, err, conv, its, cost = outs
+    q = jnp.moveaxis(q.reshape(n, t_max, g, b), 2, 0)
+    return (q, *(a.reshape(t_max, g, b).swapaxes(0, 1) for a in (err, conv, its, cost)))
+
+
+def solve_sequences(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSolution:
+    """IK along B sequences: frame 0 from ``cfg.num_starts`` starts, then warm starts.
 
     Args:
         hand: HandKinematics.
-        targets: [T, F, C, 3] palm frame, metres.
+        targets: [B, T, F, C, 3] palm frame, metres (FINGERS order, FINGER_KEYPOINTS chains).
         cfg: static settings.
 
     Returns:
-        FrameSolution with a leading T axis (frame 0: the best start per finger; its
-        ``iterations`` summed over the starts).
+        FrameSolution with leading [B, T] axes (frame 0: the best start per finger; its
+        ``iterations`` summed over the starts). The result of a sequence does not depend on
+        the others in the batch.
     """
-    fingers = stacked_fingers(hand)
-    s, t = cfg.num_starts, targets.shape[0]
-    dtype = targets.dtype
-    starts = box_starts(hand.lower, hand.upper, s).astype(dtype)  # [S, J]
-    step_targets = jnp.concatenate(
-        [jnp.broadcast_to(targets[:1], (s, *targets.shape[1:])), targets[1:]]
-    )
-    step_starts = jnp.concatenate([starts, jnp.zeros((t - 1, NUM_HAND_JOINTS), dtype)])
-    is_trial = jnp.arange(s + t - 1) < s
-    is_first_trial = jnp.arange(s + t - 1) == 0
-    n = jnp.zeros(len(FINGERS), jnp.int32)
-    empty = FrameSolution(
-        q=jnp.zeros(NUM_HAND_JOINTS, dtype),
-        tip_residual=jnp.zeros(5, dtype),
-        converged=jnp.zeros(5, bool),
-        iterations=n,
-        cost=jnp.full(5, jnp.inf, dtype),
-    )
+    b, t_max = targets.shape[:2]
+    q = jnp.zeros((b, t_max, NUM_HAND_JOINTS), targets.dtype)
+    per_finger = []
+    for group in (("thumb",), STACKED):
+        idx = [FINGERS.index(f) for f in group]
+        gq, *rest = _solve_group(hand, group, targets[:, :, idx], cfg)
+        for i, f in enumerate(group):
+            qf = jnp.moveaxis(gq[i], 0, -1).swapaxes(0, 1)  # [B, T, n]
+            q = q.at[:, :, jnp.asarray(FINGER_JOINTS[f])].set(qf)
+        per_finger.append(rest)
+    fields = [
+        jnp.concatenate([a, b_], axis=0).transpose(2, 1, 0) for a, b_ in zip(*per_finger)
+    ]  # [B, T, F]
+    return FrameSolution(q, *fields)
 
-    def step(best, inp):
-        tgt, start, trial, first_trial = inp
-        q0 = jnp.where(trial, start, best.q)
-        budget = jnp.where(trial, cfg.first_frame_iters, cfg.lm.max_iters)
-        sol = solve_frame(hand, fingers, tgt, q0, ~trial, cfg, budget)
-        prev = jax.tree.map(lambda e, b: jnp.where(first_trial, e, b), empty, best)
-        new = jax.tree.map(lambda a, b: jnp.where(trial, a, b), _keep_better(prev, sol), sol)
-        return new, new
 
-    _, out = jax.lax.scan(step, empty, (step_targets, step_starts, is_trial, is_first_trial))
-    return jax.tree.map(lambda a: a[s - 1 :], out)
+def solve_sequence(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSolution:
+    """``solve_sequences`` of one sequence: targets [T, F, C, 3] -> FrameSolution with a
+    leading T axis."""
+    return jax.tree.map(lambda a: a[0], solve_sequences(hand, targets[None], cfg))
