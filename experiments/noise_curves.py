@@ -10,7 +10,8 @@ level of a policy is one vmapped call (>= 256 episodes per level by default); on
 the levels run in a loop.
 
 A policy breaks at the smallest noise scale > 0 whose success-rate 95% CI upper bound is below
-half its clean (scale 0) success rate; a policy with no clean success cannot break by this rule.
+half its clean (scale 0) success rate; a policy whose clean success-rate CI lower bound is 0 (its
+clean success not distinguishable from none) cannot break by this rule.
 
 Writes tables/episodes.csv (one row per episode), tables/curves.csv (per policy, component and
 scale: episodes, NaN episodes counted apart and left out of every mean, final distance, success
@@ -141,9 +142,12 @@ def break_lines(agg: list[dict], breaks: dict[str, dict]) -> dict[str, str]:
     text = lambda s: f"does not break up to {top:g}x" if s is None else f"breaks at {s:g}x"
     lines = {}
     for name, where in breaks.items():
-        clean = next(r for r in agg if r["policy"] == name and r["noise"] == 0)["success_rate"]
-        if not clean > 0:
-            lines[name] = f"{name}: no clean success ({clean:.2f}): cannot break by this rule"
+        row = next(r for r in agg if r["policy"] == name and r["noise"] == 0)
+        clean = row["success_rate"]
+        if not row["success_rate_lo"] > 0:
+            lines[name] = (f"{name}: clean success {clean:.2f} (95% CI {row['success_rate_lo']:.2f}"
+                           f" .. {row['success_rate_hi']:.2f}) is not distinguishable from none: "
+                           "cannot break by this rule")
             continue
         parts = [f"all components {text(where['all'])}"] if "all" in where else []
         parts += [f"{c} alone {text(s)}" for c, s in where.items() if c != "all"]

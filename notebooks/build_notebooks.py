@@ -237,7 +237,8 @@ for s in ep.unique(noise):
 Each policy at noise scales 0 - 4 x the paper's sigmas, on all noise components and on each alone
 (joint angles, positions, orientations): final distance and success rate with 95% bootstrap CIs;
 NaN episodes counted apart. A policy breaks at the smallest scale whose success-rate CI upper
-bound is below half its clean success rate."""),
+bound is below half its clean success rate (when its clean success is distinguishable from none:
+a CI lower bound above 0)."""),
     code("""\
 from IPython.display import Image
 

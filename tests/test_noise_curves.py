@@ -210,20 +210,23 @@ def test_mjx_levels_equal_per_level_physics(anchor_policy):
             assert (a["success"], a["lifted"], a["nan"]) == (b["success"], b["lifted"], b["nan"])
 
 
-def _curve(clean, his, comp="all", policy="p"):
+def _curve(clean, his, comp="all", policy="p", clean_lo=None):
+    lo = clean / 2 if clean_lo is None else clean_lo
     rows = [{"policy": policy, "component": "all", "noise": 0.0, "success_rate": clean,
-             "success_rate_hi": clean}] if comp == "all" else []
+             "success_rate_lo": lo, "success_rate_hi": clean}] if comp == "all" else []
     return rows + [{"policy": policy, "component": comp, "noise": s, "success_rate": hi / 2,
                     "success_rate_hi": hi} for s, hi in his.items()]
 
 
 def test_break_rule_on_synthetic_curves():
     """Clean success 0.8: the threshold is 0.4; 0.4 itself is not below it; the smallest broken
-    scale wins even when a larger one recovers."""
+    scale wins even when a larger one recovers; a clean success whose CI reaches 0 never
+    breaks."""
     his = {0.5: 0.9, 1.0: 0.4, 2.0: 0.39, 3.0: 0.1, 4.0: 0.45}
     assert C.break_scale(_curve(0.8, his)) == 2.0
     assert C.break_scale(_curve(0.8, {1.0: 0.5, 2.0: 0.41})) is None
     assert C.break_scale(_curve(0.0, {1.0: 0.0})) is None  # no clean success: cannot break
+    assert C.break_scale(_curve(0.1, {1.0: 0.0}, clean_lo=0.0)) is None  # not told from none
     assert C.break_scale(_curve(0.8, {1.0: math.nan, 2.0: 0.3})) == 2.0  # all-NaN level: skipped
     with pytest.raises(ValueError, match="no clean"):
         C.break_scale(_curve(0.8, his)[1:])
@@ -233,6 +236,9 @@ def test_break_rule_on_synthetic_curves():
     line = study.break_lines(agg, breaks)["p"]
     assert "all components breaks at 2x" in line and "pos alone breaks at 1x" in line
     assert "0.40" in line
+    agg[0]["success_rate_lo"] = 0.0
+    assert "not distinguishable from none" in study.break_lines(
+        agg, study.curve_breaks(agg, ("all", "pos")))["p"]
 
 
 def test_study_end_to_end_on_c(anchor_policy, tmp_path, capsys):

@@ -15,7 +15,8 @@ factors a per-episode array [B, 3] (``EnvState.noise_scale`` is traced); on C Mu
 run one after the other in a loop over one environment.
 
 Breaking (``break_scale``): the smallest scale > 0 whose success-rate 95% CI upper bound falls
-below half the clean success rate (``BREAK_RULE``).
+below half the clean success rate, for a policy whose clean success is distinguishable from none
+(its CI lower bound above 0; ``BREAK_RULE``).
 """
 
 from __future__ import annotations
@@ -40,8 +41,9 @@ CURVE_COMPONENTS = ("all", *noise.COMPONENTS)
 SCALES = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0)
 """Noise scales of the study, x the paper's sigmas."""
 BREAK_RULE = ("breaks at the smallest noise scale > 0 whose success-rate 95% CI upper bound is "
-              "below half the clean (scale 0) success rate; a policy with no clean success "
-              "cannot break by this rule")
+              "below half the clean (scale 0) success rate; a policy whose clean success-rate "
+              "CI lower bound is 0 (its clean success not distinguishable from none) cannot "
+              "break by this rule")
 
 
 def curve_levels(scales: Sequence[float] = SCALES,
@@ -191,8 +193,9 @@ def break_scale(curve: Sequence[Mapping]) -> float | None:
 
     Args:
         curve: aggregate rows of one policy and component (dexjax.evaluate.metrics.aggregate:
-            noise, success_rate, success_rate_hi), the clean row (noise 0) included. A level
-            whose episodes all went NaN has no success rate (nan) and does not count as broken.
+            noise, success_rate, success_rate_lo, success_rate_hi), the clean row (noise 0)
+            included. A level whose episodes all went NaN has no success rate (nan) and does not
+            count as broken; nor does any level when the clean success_rate_lo is 0.
 
     Raises:
         ValueError: no noise-0 row, or several rows of one scale.
@@ -204,6 +207,8 @@ def break_scale(curve: Sequence[Mapping]) -> float | None:
     clean = [r for r in curve if float(r["noise"]) == 0]
     if not clean:
         raise ValueError(f"break_scale: no clean (noise 0) row among scales {scales}")
+    if not float(clean[0]["success_rate_lo"]) > 0:
+        return None
     half = 0.5 * float(clean[0]["success_rate"])
     broken = [float(r["noise"]) for r in curve
               if float(r["noise"]) > 0 and float(r["success_rate_hi"]) < half]
