@@ -157,18 +157,24 @@ def break_lines(agg: list[dict], breaks: dict[str, dict]) -> dict[str, str]:
 
 
 def plot_curves(agg: list[dict], path: Path) -> Path:
-    """figures/noise_curves.png: final distance and success rate vs noise scale with their CI
-    bands, one line per policy and component (each component's curve from the clean level)."""
+    """figures/noise_curves.png: final distance (top) and success rate (bottom) vs noise scale
+    with their CI bands, one panel per component (all, then each alone), one line per policy;
+    each component's curve starts from the clean level."""
     import matplotlib.pyplot as plt
 
     from dexjax.analysis.plots import error_curves
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     rows = with_clean_points(agg)
-    for ax, value in zip(axes, ("final_dist_m", "success_rate")):
-        error_curves(rows, "noise", value, group=("policy", "component"), ax=ax,
-                     band=(f"{value}_lo", f"{value}_hi"))
-        ax.set_xlabel("observation noise (x the paper's sigmas)")
+    comps = list(dict.fromkeys(r["component"] for r in rows))
+    fig, axes = plt.subplots(2, len(comps), figsize=(4.2 * len(comps), 7.5), sharey="row",
+                             squeeze=False)
+    for j, comp in enumerate(comps):
+        mine = [r for r in rows if r["component"] == comp]
+        for i, value in enumerate(("final_dist_m", "success_rate")):
+            ax = error_curves(mine, "noise", value, group=("policy",), ax=axes[i, j],
+                              band=(f"{value}_lo", f"{value}_hi"))
+            ax.set_title(f"{comp} noise: {value} (95% CI)", fontsize=10)
+            ax.set_xlabel("noise (x the paper's sigmas)")
     fig.tight_layout()
     savefig(fig, path, dpi=120, bbox_inches="tight")
     plt.close(fig)
