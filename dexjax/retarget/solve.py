@@ -33,10 +33,12 @@ operation is elementwise (structure of arrays; dexjax.retarget.chain's closed-fo
 dexjax.ik's LM step functions). Each loop iteration evaluates each slot's kinematics once; a slot
 that finishes a stage or a frame goes on with the next one in the same iteration, so no finger
 waits for the slowest problem of the batch (a synchronised batch runs every frame for as many
-iterations as its slowest member needs). Frame 0 is solved first, from ``cfg.num_starts``
-starts spread over the joint limits as extra slots (with the larger first-frame budget),
-keeping per finger the start with the lowest stage-1 keypoint cost; every later frame starts
-from the previous frame's solution. ``solve_frame`` is the same solve for one frame with the
+iterations as its slowest member needs). Each slot solves frame 0 from ``cfg.num_starts``
+starts spread over the joint limits, one after the other in the same loop (with the larger
+first-frame budget), keeping the start with the lowest stage-1 keypoint cost; every later frame
+starts from the previous frame's solution. One loop body per finger structure serves both
+(solving the starts as extra parallel slots in a second loop doubled the compiled program: XLA
+compile 43 s against 17 s on 2 cores). ``solve_frame`` is the same solve for one frame with the
 generic ``dexjax.ik.solve`` (forward-mode Jacobians of dexjax.hand.kinematics), as the
 previous, synchronised solver ran it; the tests compare the two.
 """
@@ -327,11 +329,12 @@ def _keep_better(best: FrameSolution, new: FrameSolution) -> FrameSolution:
 
 @struct.dataclass
 class _Slots:
-    """The carry of ``_solve_slots``: P independent finger chains, each at its own frame and
-    stage (problems on the trailing axis; K evaluated keypoints, n joints, T frames).
+    """The carry of ``_solve_slots``: P independent finger chains, each at its own frame, start
+    and stage (problems on the trailing axis; K evaluated keypoints, n joints, T frames).
 
     Attributes:
         t: [P] int32 frame being solved (T once the slot is done).
+        k: [P] int32 the start being solved on frame 0 (S - 1 after frame 0).
         mode: [P] int32: 0 stage 1, 1 polish, 2 pick the pose (evaluates the limited polish),
             3 done.
         lm: LMState of the current stage ([n, P] ...).
@@ -340,11 +343,15 @@ class _Slots:
         x0: [n, P] the frame's start.
         x1, kp1, jac1: the stage-1 pose and its keypoints and Jacobian.
         e1: [P] its fingertip residual, m. conv1: [P]. it1: [P] int32. cost1: [P] keypoint cost.
+        bq, bkp, bjac, berr, bconv, bcost: frame 0's best start so far (lowest stage-1 keypoint
+            cost; ties: the earlier start): pose, its keypoints and Jacobian, residual, converged,
+            cost. bit: [P] int32 frame 0's iterations summed over the starts so far.
         out_q: [n, T, P] rad. out_err: [T, P] m. out_conv: [T, P]. out_it: [T, P]. out_cost:
             [T, P] m^2: the per-frame results.
     """
 
     t: jnp.ndarray
+    k: jnp.ndarray
     mode: jnp.ndarray
     lm: LMState
     kp: jnp.ndarray
@@ -359,6 +366,13 @@ class _Slots:
     conv1: jnp.ndarray
     it1: jnp.ndarray
     cost1: jnp.ndarray
+    bq: jnp.ndarray
+    bkp: jnp.ndarray
+    bjac: jnp.ndarray
+    berr: jnp.ndarray
+    bconv: jnp.ndarray
+    bcost: jnp.ndarray
+    bit: jnp.ndarray
     out_q: jnp.ndarray
     out_err: jnp.ndarray
     out_conv: jnp.ndarray
@@ -390,7 +404,7 @@ def _normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg):
     grad = jnp.sum(jac * werr[:, :, None], axis=(0, 1)) + w2 * pull
     n = x.shape[0]
     wjac = wsq[:, None, None] * jac
-    jtj = jnp.stack([jnp.sum(wjac[:, :, i : i + 1] * jac, axis=(0, 1)) for i in range(n)])
+    jtj = jnp.sum(wjac[:, :, :, None] * jac[:, :, None, :], axis=(0, 1))
     return cost, grad, jtj + w2 * jnp.eye(n, dtype=x.dtype)[:, :, None], kp_cost
 
 
@@ -403,51 +417,60 @@ def _tip_error(kp, tgt):
 def _solve_slots(
     consts: ChainConstants,
     targets: jnp.ndarray,
-    x_init: jnp.ndarray,
+    starts: jnp.ndarray,
     lower: jnp.ndarray,
     upper: jnp.ndarray,
     weights: tuple[tuple[float, ...], tuple[float, ...]],
     keypoints: tuple[int, ...],
     w_q: float,
-    warm: bool,
-    budget: int,
     cfg: RetargetConfig,
 ) -> _Slots:
     """Solve P finger chains along their frames, each chain at its own pace (module docstring).
 
     One ``lax.while_loop`` iteration evaluates every slot's kinematics once: at its LM trial
     point, or (mode 2) at its limited polish pose; the stage changes that need no new
-    kinematics (a stage's end, the next stage's or frame's start) follow in the same iteration.
+    kinematics (a stage's end, the next stage's, start's or frame's start) follow in the same
+    iteration. Frame 0 is solved from each of the S starts in turn (cold: no pull, no polish
+    limit, budget ``cfg.first_frame_iters``), keeping the start of the lowest stage-1 keypoint
+    cost; every later frame starts warm from the previous one (budget ``cfg.lm.max_iters``).
     A slot that finishes a frame starts its next one at once, so no slot waits for the slowest
     problem of a batch, and the loop runs about as many iterations as the busiest slot needs.
+    One loop (one compiled body) serves the starts and the sequence.
 
     Args:
         consts: ChainConstants with a trailing P axis.
         targets: [K, 3, T, P] palm-frame targets of the evaluated keypoints, m.
-        x_init: [n, P] start of frame 0, rad.
+        starts: [S, n, P] the starts of frame 0, rad.
         lower, upper: [n, P] joint limits, rad.
         weights: static (stage 1, polish) weights of the evaluated keypoints.
         keypoints: static chain indices evaluated (the tip last).
         w_q: the temporal pull of stage 1 on warm frames, m/rad.
-        warm: static; frame 0 starts from the previous frame's pose (pull and polish limit), and
-            so does every later frame.
-        budget: LM iterations per stage. cfg: settings.
+        cfg: settings.
 
     Returns:
-        the final _Slots; its ``out_*`` hold the per-frame results.
+        the final _Slots; its ``out_*`` hold the per-frame results (frame 0: the best start;
+        its iterations summed over the starts).
     """
-    n, p = x_init.shape
+    s_num, n, p = starts.shape
     t_max = targets.shape[2]
-    dtype = x_init.dtype
+    dtype = starts.dtype
     iota = jnp.arange(p)
     wsq1, wsq2 = (jnp.asarray(w, dtype)[:, None] ** 2 for w in weights)
+    # the kinematics at every start, once: [S, K, 3, P], [S, K, 3, n, P]
+    skp, sjac = chain_forward(
+        jax.tree.map(lambda c: jnp.tile(c, s_num), consts),
+        jnp.moveaxis(starts, 0, 1).reshape(n, s_num * p),
+        keypoints,
+    )
+    skp = jnp.moveaxis(skp.reshape(*skp.shape[:-1], s_num, p), -2, 0)
+    sjac = jnp.moveaxis(sjac.reshape(*sjac.shape[:-1], s_num, p), -2, 0)
 
     def frame_targets(t):
         return targets[:, :, jnp.minimum(t, t_max - 1), iota]
 
     def start_frame(s: _Slots, mask, x0, kp, jac, t) -> _Slots:
         tgt = frame_targets(t)
-        w_pull = temporal_weight(kp[-1], tgt[-1], w_q, cfg) if warm else jnp.zeros(p, dtype)
+        w_pull = jnp.where(t > 0, temporal_weight(kp[-1], tgt[-1], w_q, cfg), 0.0)
         eqs = _normal_equations(kp, jac, tgt, wsq1, x0, x0, w_pull)[:3]
         lm = lm_start(x0, *eqs, lower, upper, cfg.lm)
         new = s.replace(
@@ -464,6 +487,7 @@ def _solve_slots(
 
     def advance(s: _Slots) -> _Slots:
         """Stage ends and starts that need no kinematics: stage 1 -> polish -> pick."""
+        budget = jnp.where(s.t == 0, cfg.first_frame_iters, cfg.lm.max_iters)
         tgt = frame_targets(s.t)
         done1 = (s.mode == 0) & ~lm_running(s.lm, budget)
         *_, kp_cost = _normal_equations(s.kp, s.jac, tgt, wsq1, s.lm.x, s.q_ref, s.w_reg)
@@ -491,7 +515,7 @@ def _solve_slots(
         iterating = s.mode < 2
         picking = s.mode == 2
         x_try = lm_propose(s.lm, lower, upper)
-        x_pick = limit_polish(s.x0, s.x1, s.lm.x, warm, cfg) if warm else s.lm.x
+        x_pick = limit_polish(s.x0, s.x1, s.lm.x, s.t > 0, cfg)
         x_eval = jnp.where(picking, x_pick, x_try)
         kp, jac = chain_forward(consts, x_eval, keypoints)
         wsq = jnp.where(s.mode == 0, wsq1, wsq2)
@@ -506,32 +530,67 @@ def _solve_slots(
         # pick: the (limited) polish where it brings the fingertip closer than stage 1 did
         e2 = _tip_error(kp, tgt)
         use2 = e2 <= s.e1
-        q = jnp.where(use2, x_pick, s.x1)
+        cur = (
+            jnp.where(use2, x_pick, s.x1),
+            jnp.where(use2, kp, s.kp1),
+            jnp.where(use2, jac, s.jac1),
+            jnp.where(use2, e2, s.e1),
+            jnp.where(use2, s.lm.converged, s.conv1),
+            s.cost1,
+        )
+        it = s.it1 + s.lm.it
+        # frame 0: keep the best start so far; after the last start, frame 0's result is it
+        first = picking & (s.t == 0)
+        cost_c = jnp.where(jnp.isnan(s.cost1), jnp.inf, s.cost1)
+        best_c = jnp.where(jnp.isnan(s.bcost), jnp.inf, s.bcost)
+        better = first & ((s.k == 0) | (cost_c < best_c))
+        old = (s.bq, s.bkp, s.bjac, s.berr, s.bconv, s.bcost)
+        best = tuple(jnp.where(better, c, o) for c, o in zip(cur, old))
+        bit = jnp.where(first, jnp.where(s.k == 0, 0, s.bit) + it, s.bit)
+        s = s.replace(
+            bq=best[0], bkp=best[1], bjac=best[2], berr=best[3], bconv=best[4], bcost=best[5],
+            bit=bit,
+        )
+        next_start = first & (s.k < s_num - 1)
+        last = first & ~next_start
+        q, kp_q, jac_q, err_q, conv_q, cost_q = (
+            jnp.where(last, b_, c) for b_, c in zip(best, cur)
+        )
+        it_q = jnp.where(last, bit, it)
+        emit = picking & ~next_start
         tw = jnp.minimum(s.t, t_max - 1)
 
         def write(buf, value):
-            return buf.at[..., tw, iota].set(jnp.where(picking, value, buf[..., tw, iota]))
+            return buf.at[..., tw, iota].set(jnp.where(emit, value, buf[..., tw, iota]))
 
         s = s.replace(
             out_q=write(s.out_q, q),
-            out_err=write(s.out_err, jnp.where(use2, e2, s.e1)),
-            out_conv=write(s.out_conv, jnp.where(use2, s.lm.converged, s.conv1)),
-            out_it=write(s.out_it, s.it1 + s.lm.it),
-            out_cost=write(s.out_cost, s.cost1),
+            out_err=write(s.out_err, err_q),
+            out_conv=write(s.out_conv, conv_q),
+            out_it=write(s.out_it, it_q),
+            out_cost=write(s.out_cost, cost_q),
         )
-        kp_q = jnp.where(use2, kp, s.kp1)
-        jac_q = jnp.where(use2, jac, s.jac1)
-        s = start_frame(s, picking, q, kp_q, jac_q, s.t + 1)
+        # the next start of frame 0, or the next frame warm from this one
+        k_next = jnp.minimum(s.k + 1, s_num - 1)
+        x0 = jnp.where(next_start, jnp.take_along_axis(starts, k_next[None, None], 0)[0], q)
+        kp0 = jnp.where(next_start, jnp.take_along_axis(skp, k_next[None, None, None], 0)[0], kp_q)
+        jac0 = jnp.where(
+            next_start, jnp.take_along_axis(sjac, k_next[None, None, None, None], 0)[0], jac_q
+        )
+        s = s.replace(k=jnp.where(next_start, k_next, s.k))
+        s = start_frame(s, picking, x0, kp0, jac0, jnp.where(next_start, s.t, s.t + 1))
         return advance(s)
 
-    kp0, jac0 = chain_forward(consts, x_init, keypoints)
+    x_init, kp0, jac0 = starts[0], skp[0], sjac[0]
     zeros = jnp.zeros(p, dtype)
     blank_lm = lm_start(
         x_init, zeros, jnp.zeros_like(x_init), jnp.zeros((n, n, p), dtype), lower, upper, cfg.lm
     )
+    izeros = jnp.zeros(p, jnp.int32)
     s = _Slots(
-        t=jnp.zeros(p, jnp.int32),
-        mode=jnp.zeros(p, jnp.int32),
+        t=izeros,
+        k=izeros,
+        mode=izeros,
         lm=blank_lm,
         kp=kp0,
         jac=jac0,
@@ -543,15 +602,22 @@ def _solve_slots(
         jac1=jac0,
         e1=zeros,
         conv1=jnp.zeros(p, bool),
-        it1=jnp.zeros(p, jnp.int32),
+        it1=izeros,
         cost1=zeros,
+        bq=x_init,
+        bkp=kp0,
+        bjac=jac0,
+        berr=zeros,
+        bconv=jnp.zeros(p, bool),
+        bcost=zeros,
+        bit=izeros,
         out_q=jnp.zeros((n, t_max, p), dtype),
         out_err=jnp.zeros((t_max, p), dtype),
         out_conv=jnp.zeros((t_max, p), bool),
         out_it=jnp.zeros((t_max, p), jnp.int32),
         out_cost=jnp.zeros((t_max, p), dtype),
     )
-    s = advance(start_frame(s, jnp.ones(p, bool), x_init, kp0, jac0, jnp.zeros(p, jnp.int32)))
+    s = advance(start_frame(s, jnp.ones(p, bool), x_init, kp0, jac0, izeros))
     return jax.lax.while_loop(lambda s: jnp.any(s.mode != 3), body, s)
 
 
@@ -576,65 +642,28 @@ def _solve_group(hand, fingers: tuple[str, ...], targets, cfg: RetargetConfig):
     per = [chain_constants(hand, f) for f in fingers]
     consts = jax.tree.map(lambda *xs: jnp.stack(xs, axis=-1).astype(dtype), *per)
 
-    def slots(x, reps):  # [..., G] -> [..., reps * G * B], slot = (rep, finger, sequence)
-        return jnp.tile(jnp.repeat(x, b, axis=-1), reps)
+    def slots(x):  # [..., G] -> [..., G * B], slot = (finger, sequence)
+        return jnp.repeat(x, b, axis=-1)
 
     tgt = targets[:, :, :, jnp.asarray(keypoints)].transpose(3, 4, 1, 2, 0)  # [K, 3, T, G, B]
     tgt = tgt.reshape(*tgt.shape[:3], g * b)
     lower = jnp.asarray(hand.lower, dtype)[joints.T]  # [n, G]
     upper = jnp.asarray(hand.upper, dtype)[joints.T]
-    solve_kw = dict(weights=(stage1, polish), keypoints=keypoints, w_q=w_q, cfg=cfg)
-
-    # Frame 0 from S starts at once (S x G x B slots); per finger the start of the lowest
-    # stage-1 keypoint cost (ties: the earlier start), iterations summed over the starts.
-    s_num = cfg.num_starts
-    starts = box_starts(hand.lower, hand.upper, s_num).astype(dtype)[:, joints]  # [S, G, n]
-    x_starts = jnp.moveaxis(starts, -1, 0)  # [n, S, G]
-    x_starts = jnp.repeat(x_starts, b, axis=-1).reshape(n, s_num * g * b)
-    first = _solve_slots(
-        jax.tree.map(lambda c: slots(c, s_num), consts),
-        jnp.tile(tgt[:, :, :1], s_num),
-        x_starts,
-        slots(lower, s_num),
-        slots(upper, s_num),
-        warm=False,
-        budget=cfg.first_frame_iters,
-        **solve_kw,
+    starts = box_starts(hand.lower, hand.upper, cfg.num_starts).astype(dtype)[:, joints]  # [S, G, n]
+    out = _solve_slots(
+        jax.tree.map(slots, consts),
+        tgt,
+        slots(jnp.moveaxis(starts, -1, 1)),
+        slots(lower),
+        slots(upper),
+        weights=(stage1, polish),
+        keypoints=keypoints,
+        w_q=w_q,
+        cfg=cfg,
     )
-
-    def by_start(a):  # [..., 1, S * G * B] -> [S, ..., G * B]
-        return jnp.moveaxis(a[..., 0, :].reshape(*a.shape[:-2], s_num, g * b), -2, 0)
-
-    cost = by_start(first.out_cost)
-    best = jnp.argmin(jnp.where(jnp.isnan(cost), jnp.inf, cost), axis=0)  # [G * B]
-
-    def pick(a):
-        return jnp.take_along_axis(by_start(a), best[None, *([None] * (a.ndim - 2)), :], 0)[0]
-
-    fields = (first.out_q, first.out_err, first.out_conv, first.out_cost)
-    q0, err0, conv0, cost0 = (pick(a) for a in fields)
-    it0 = by_start(first.out_it).sum(0)
-    outs = [q0[:, None], err0[None], conv0[None], it0[None], cost0[None]]
-    if t_max > 1:
-        rest = _solve_slots(
-            consts=jax.tree.map(lambda c: slots(c, 1), consts),
-            targets=tgt[:, :, 1:],
-            x_init=q0,
-            lower=slots(lower, 1),
-            upper=slots(upper, 1),
-            warm=True,
-            budget=cfg.lm.max_iters,
-            **solve_kw,
-        )
-        outs = [
-            jnp.concatenate([a, r], axis=-2)
-            for a, r in zip(
-                outs, (rest.out_q, rest.out_err, rest.out_conv, rest.out_it, rest.out_cost)
-            )
-        ]
-    q, err, conv, its, cost = outs
-    q = jnp.moveaxis(q.reshape(n, t_max, g, b), 2, 0)
-    return (q, *(a.reshape(t_max, g, b).swapaxes(0, 1) for a in (err, conv, its, cost)))
+    q = jnp.moveaxis(out.out_q.reshape(n, t_max, g, b), 2, 0)
+    rest = (out.out_err, out.out_conv, out.out_it, out.out_cost)
+    return (q, *(a.reshape(t_max, g, b).swapaxes(0, 1) for a in rest))
 
 
 def solve_sequences(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSolution:
