@@ -7,7 +7,8 @@ on the same targets, with accuracy side by side.
 Inputs: B copies of the real 621-frame MediaPipe sequence (assets/data), each with its own 1 mm
 Gaussian keypoint noise, cut to --frames frames, mapped to per-finger palm-frame targets.
 
-- ours: ``retarget_arrays_batch`` (one jit; frames/s timed on a second call, after compilation).
+- ours: ``retarget_arrays_split`` (the batch split over one thread per core, each chunk one call of
+  the jitted ``retarget_arrays_batch``; frames/s timed on a second call, after compilation).
 - scipy_numpy_pool: dexjax.retarget.reference, the same two-stage algorithm written in numpy
   (forward kinematics and analytic Jacobians of each finger from the model constants) with
   ``scipy.optimize.least_squares`` (trf, bounds) per stage at our LM's tolerances (xtol, ftol,
@@ -41,7 +42,7 @@ from dexjax.data.containers import HandMotion
 from dexjax.hand.kinematics import load_hand
 from dexjax.hand.model import REAL_SEQUENCE, asset_path, load_hand_mjmodel
 from dexjax.retarget.config import RetargetConfig
-from dexjax.retarget.pipeline import prepare_motion, retarget_arrays_batch
+from dexjax.retarget.pipeline import prepare_motion, retarget_arrays_split
 from dexjax.retarget.reference import solve_sequence_scipy
 from dexjax.spaces import FINGERS, HAND_JOINTS, KEYPOINTS
 
@@ -65,14 +66,16 @@ def make_batch(b: int, t: int, cfg: RetargetConfig, seed: int = 0):
     )
 
 
-def bench_ours(hand, cfg, b, t):
-    """-> (outputs, compile + first run s, run wall s, run CPU s)."""
+def bench_ours(hand, cfg, b, t, workers=None):
+    """-> (outputs, compile + first run s, run wall s, run CPU s). ``retarget_arrays_split``:
+    the batch split over ``workers`` threads (default one per core), one compiled program."""
     args = make_batch(b, t, cfg)
+    fn = functools.partial(retarget_arrays_split, cfg=cfg, workers=workers)
     t0 = time.perf_counter()
-    jax.block_until_ready(retarget_arrays_batch(hand, *args, cfg=cfg))
+    jax.block_until_ready(fn(hand, *args))
     compile_s = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
-    out = jax.block_until_ready(retarget_arrays_batch(hand, *args, cfg=cfg))
+    out = jax.block_until_ready(fn(hand, *args))
     return out, compile_s, time.perf_counter() - t0, time.process_time() - c0
 
 
@@ -164,6 +167,7 @@ def main() -> None:
     p.add_argument("--baseline-sequences", type=int, default=0, help="default: cpu_count")
     p.add_argument("--baseline-frames", type=int, default=100, help="frames per baseline sequence")
     p.add_argument("--mink-iters", type=int, default=20, help="mink steps per frame at most")
+    p.add_argument("--threads", type=int, default=0, help="ours: threads (default cpu_count)")
     args = p.parse_args()
     cfg = RetargetConfig()
     hand = load_hand()
@@ -172,7 +176,7 @@ def main() -> None:
     print(f"device: {device}; dtype {jnp.zeros(()).dtype}", flush=True)
     ours = {}
     for b in args.batch:
-        out, compile_s, run_s, cpu_s = bench_ours(hand, cfg, b, args.frames)
+        out, compile_s, run_s, cpu_s = bench_ours(hand, cfg, b, args.frames, args.threads or None)
         res = np.asarray(out["fingertip_residual"])
         ours[b] = (b * args.frames / run_s, out)
         print(
@@ -243,6 +247,7 @@ def main() -> None:
                     "mink_iters": args.mink_iters,
                     "mink_tol_m": MINK_TOL,
                     "workers": cores,
+                    "ours_threads": min(args.threads or cores, best_b),
                     **({"notes": notes} if notes else {}),
                 },
             }

@@ -24,7 +24,13 @@ from dexjax.retarget import (
 )
 from dexjax.retarget.chain import finger_chain_jacobian
 from dexjax.ik import box_starts
-from dexjax.retarget.pipeline import bridge_affected, prepare_motion, sequence_targets
+from dexjax.retarget.pipeline import (
+    bridge_affected,
+    prepare_motion,
+    retarget_arrays_batch,
+    retarget_arrays_split,
+    sequence_targets,
+)
 from dexjax.retarget.plots import plot_retarget_strip
 from dexjax.spaces import (
     FINGER_JOINTS,
@@ -537,3 +543,24 @@ def test_cli_reports_each_bad_input_and_writes_the_rest(tmp_path, real_motion, r
     for path, reason in reasons.items():
         assert reason in lines[f"skipped {path}"], lines[f"skipped {path}"]
     assert "5 input(s) skipped" in stdout
+
+
+@pytest.mark.slow  # compiles one more batch shape (~17 s on 2 cores)
+def test_split_batch_equals_its_chunks(hand, real_motion):
+    # retarget_arrays_split: B = 3 over 2 threads is chunks [0, 1] and [2] (padded with itself
+    # to 2), each one call of retarget_arrays_batch; the result is theirs, bit for bit.
+    prep = prepare_motion(real_motion, CFG)
+    rng = np.random.default_rng(1)
+    kp = prep.keypoints[:8] + rng.normal(0.0, 1e-3, (3, 8, 21, 3)) * (np.arange(21) > 0)[:, None]
+    arrays = (
+        jnp.asarray(kp, jnp.float32),
+        jnp.asarray(np.broadcast_to(prep.wrist_pos[:8], (3, 8, 3)), jnp.float32),
+        jnp.asarray(np.broadcast_to(prep.wrist_quat[:8], (3, 8, 4)), jnp.float32),
+        jnp.asarray(np.broadcast_to(prep.human_lengths, (3, 5)), jnp.float32),
+    )
+    out = retarget_arrays_split(hand, *arrays, cfg=CFG, workers=2)
+    first = retarget_arrays_batch(hand, *(a[:2] for a in arrays), cfg=CFG)
+    last = retarget_arrays_batch(hand, *(a[np.array([2, 2])] for a in arrays), cfg=CFG)
+    for key in ("actions", "fingertip_residual", "converged", "iterations", "targets"):
+        want = np.concatenate([np.asarray(first[key]), np.asarray(last[key])[:1]])
+        np.testing.assert_array_equal(np.asarray(out[key]), want)

@@ -13,6 +13,7 @@ from dexjax.retarget.pipeline import (
     retarget,
     retarget_arrays,
     retarget_arrays_batch,
+    retarget_arrays_split,
     retarget_batch,
     robot_reference,
 )
@@ -36,6 +37,7 @@ __all__ = [
     "retarget",
     "retarget_arrays",
     "retarget_arrays_batch",
+    "retarget_arrays_split",
     "retarget_batch",
     "robot_reference",
     "solve_frame",

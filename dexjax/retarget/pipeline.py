@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -258,6 +260,48 @@ def retarget_arrays_batch(
     return _retarget_batch(hand, keypoints, wrist_pos, wrist_quat, human_lengths, cfg)
 
 
+def retarget_arrays_split(
+    hand,
+    keypoints,
+    wrist_pos,
+    wrist_quat,
+    human_lengths,
+    cfg: RetargetConfig,
+    workers: int | None = None,
+):
+    """``retarget_arrays_batch`` with the batch split into ``workers`` equal chunks solved at
+    once from a thread pool, one per CPU core by default (``os.cpu_count()``, at most B).
+
+    The solver's loops run one XLA CPU thread each, so one call uses one core; JAX releases the
+    GIL while a computation runs, and chunks of one shape share one compiled program (a short
+    last chunk is padded by repeating its first sequence, and cut back). Results are those of
+    ``retarget_arrays_batch`` (a sequence's result does not depend on the others in its batch).
+    Returns the same dict, as numpy-convertible JAX arrays with the leading B axis.
+    """
+    arrays = [jnp.asarray(a) for a in (keypoints, wrist_pos, wrist_quat, human_lengths)]
+    b = arrays[0].shape[0]
+    workers = max(1, min(workers or os.cpu_count() or 1, b))
+    if workers == 1:
+        return retarget_arrays_batch(hand, *arrays, cfg=cfg)
+    size = math.ceil(b / workers)
+    chunks = []
+    for w in range(workers):
+        part = [a[w * size : (w + 1) * size] for a in arrays]
+        short = size - part[0].shape[0]
+        if part[0].shape[0] == 0:
+            continue
+        if short:
+            part = [jnp.concatenate([a, jnp.repeat(a[:1], short, axis=0)]) for a in part]
+        chunks.append(part)
+
+    def run(part):
+        return jax.block_until_ready(retarget_arrays_batch(hand, *part, cfg=cfg))
+
+    with ThreadPoolExecutor(len(chunks)) as pool:
+        outs = list(pool.map(run, chunks))
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:b], *outs)
+
+
 def _pad_time(x: np.ndarray, length: int) -> np.ndarray:
     pad = length - x.shape[0]
     return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
@@ -302,7 +346,7 @@ def retarget_batch(
     def stack(field):
         return jnp.asarray(np.stack([_pad_time(getattr(p, field), t_pad) for p in padded]), dtype)
 
-    out = retarget_arrays_batch(
+    out = retarget_arrays_split(
         hand,
         stack("keypoints"),
         stack("wrist_pos"),

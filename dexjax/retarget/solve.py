@@ -346,8 +346,9 @@ class _Slots:
         bq, bkp, bjac, berr, bconv, bcost: frame 0's best start so far (lowest stage-1 keypoint
             cost; ties: the earlier start): pose, its keypoints and Jacobian, residual, converged,
             cost. bit: [P] int32 frame 0's iterations summed over the starts so far.
-        out_q: [n, T, P] rad. out_err: [T, P] m. out_conv: [T, P]. out_it: [T, P]. out_cost:
-            [T, P] m^2: the per-frame results.
+        out_f: [n + 2, T + 1, P] the per-frame results: pose (rad), tip residual (m), stage-1
+            cost (m^2); out_i: [2, T + 1, P] int32 iterations, converged. Row T is a spare
+            that slots with nothing to write write to.
     """
 
     t: jnp.ndarray
@@ -373,11 +374,8 @@ class _Slots:
     bconv: jnp.ndarray
     bcost: jnp.ndarray
     bit: jnp.ndarray
-    out_q: jnp.ndarray
-    out_err: jnp.ndarray
-    out_conv: jnp.ndarray
-    out_it: jnp.ndarray
-    out_cost: jnp.ndarray
+    out_f: jnp.ndarray
+    out_i: jnp.ndarray
 
 
 def _select(mask, new, old):
@@ -448,7 +446,7 @@ def _solve_slots(
         cfg: settings.
 
     Returns:
-        the final _Slots; its ``out_*`` hold the per-frame results (frame 0: the best start;
+        the final _Slots; its ``out_f`` and ``out_i`` hold the per-frame results (frame 0: the best start;
         its iterations summed over the starts).
     """
     s_num, n, p = starts.shape
@@ -557,18 +555,11 @@ def _solve_slots(
             jnp.where(last, b_, c) for b_, c in zip(best, cur)
         )
         it_q = jnp.where(last, bit, it)
-        emit = picking & ~next_start
-        tw = jnp.minimum(s.t, t_max - 1)
-
-        def write(buf, value):
-            return buf.at[..., tw, iota].set(jnp.where(emit, value, buf[..., tw, iota]))
-
+        # a slot with nothing to emit writes to the spare row T (a plain scatter, in place)
+        tw = jnp.where(picking & ~next_start, s.t, t_max)
         s = s.replace(
-            out_q=write(s.out_q, q),
-            out_err=write(s.out_err, err_q),
-            out_conv=write(s.out_conv, conv_q),
-            out_it=write(s.out_it, it_q),
-            out_cost=write(s.out_cost, cost_q),
+            out_f=s.out_f.at[:, tw, iota].set(jnp.concatenate([q, err_q[None], cost_q[None]])),
+            out_i=s.out_i.at[:, tw, iota].set(jnp.stack([it_q, conv_q.astype(jnp.int32)])),
         )
         # the next start of frame 0, or the next frame warm from this one
         k_next = jnp.minimum(s.k + 1, s_num - 1)
@@ -611,11 +602,8 @@ def _solve_slots(
         bconv=jnp.zeros(p, bool),
         bcost=zeros,
         bit=izeros,
-        out_q=jnp.zeros((n, t_max, p), dtype),
-        out_err=jnp.zeros((t_max, p), dtype),
-        out_conv=jnp.zeros((t_max, p), bool),
-        out_it=jnp.zeros((t_max, p), jnp.int32),
-        out_cost=jnp.zeros((t_max, p), dtype),
+        out_f=jnp.zeros((n + 2, t_max + 1, p), dtype),
+        out_i=jnp.zeros((2, t_max + 1, p), jnp.int32),
     )
     s = advance(start_frame(s, jnp.ones(p, bool), x_init, kp0, jac0, izeros))
     return jax.lax.while_loop(lambda s: jnp.any(s.mode != 3), body, s)
@@ -661,8 +649,9 @@ def _solve_group(hand, fingers: tuple[str, ...], targets, cfg: RetargetConfig):
         w_q=w_q,
         cfg=cfg,
     )
-    q = jnp.moveaxis(out.out_q.reshape(n, t_max, g, b), 2, 0)
-    rest = (out.out_err, out.out_conv, out.out_it, out.out_cost)
+    f, i = out.out_f[:, :t_max], out.out_i[:, :t_max]
+    q = jnp.moveaxis(f[:n].reshape(n, t_max, g, b), 2, 0)
+    rest = (f[n], i[1].astype(bool), i[0], f[n + 1])
     return (q, *(a.reshape(t_max, g, b).swapaxes(0, 1) for a in rest))
 
 
