@@ -60,6 +60,14 @@ class TrainConfig:
         keep_checkpoints: how many checkpoints to keep.
         tolerances: the task's tolerances that weigh the reconstruction error per group of
             dimensions (dexjax.spaces.Tolerances; None = the paper's plain normalised MSE).
+            The policies' tolerances are kept. A trade-off measured on the default quickstart
+            (same prior, size, steps; 20 demos; latent policy evaluated on 128 C episodes, clean
+            / noisy): a tighter wrist-rotation tolerance in the VAE alone lets the decoder
+            express the demos better, as rotation errors compound over consecutive plans
+            (dexjax.evaluate.cover replay: rot_rad 2 deg lifted 85%, within 3 cm 70%; 1.5 deg
+            100% / 100%; 1 deg 95% / 95%, and 100% / 100% for seed 1), but the latent policy on
+            it lifts less (2 deg: 76% / 74%; 1.5 deg: 56% / 57%; 1 deg: 42% / 52%). 2 deg is
+            kept.
         anchor_jitter_mm, anchor_jitter_deg: std of a random move (per axis, mm) and turn (per
             rotation-vector axis, deg) of each training chunk's anchor (chunk_frame "anchor"
             only; 0 = none), drawn afresh every step; the chunk statistics include it. A decoder
