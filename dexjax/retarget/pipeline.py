@@ -276,30 +276,42 @@ def retarget_arrays_split(
     GIL while a computation runs, and chunks of one shape share one compiled program (a short
     last chunk is padded by repeating its first sequence, and cut back). Results are those of
     ``retarget_arrays_batch`` (a sequence's result does not depend on the others in its batch).
-    Returns the same dict, as numpy-convertible JAX arrays with the leading B axis.
+    Returns the same dict as numpy arrays (leading B axis); inputs and outputs are split and
+    joined on the host.
     """
-    arrays = [jnp.asarray(a) for a in (keypoints, wrist_pos, wrist_quat, human_lengths)]
+    arrays = [np.asarray(a) for a in (keypoints, wrist_pos, wrist_quat, human_lengths)]
     b = arrays[0].shape[0]
     workers = max(1, min(workers or os.cpu_count() or 1, b))
     if workers == 1:
-        return retarget_arrays_batch(hand, *arrays, cfg=cfg)
+        return jax.device_get(retarget_arrays_batch(hand, *arrays, cfg=cfg))
     size = math.ceil(b / workers)
-    chunks = []
+    chunks = []  # split and joined on the host: no eager device ops to compile
     for w in range(workers):
         part = [a[w * size : (w + 1) * size] for a in arrays]
-        short = size - part[0].shape[0]
         if part[0].shape[0] == 0:
             continue
+        short = size - part[0].shape[0]
         if short:
-            part = [jnp.concatenate([a, jnp.repeat(a[:1], short, axis=0)]) for a in part]
+            part = [np.concatenate([a, np.repeat(a[:1], short, axis=0)]) for a in part]
         chunks.append(part)
 
     def run(part):
-        return jax.block_until_ready(retarget_arrays_batch(hand, *part, cfg=cfg))
+        return jax.device_get(retarget_arrays_batch(hand, *part, cfg=cfg))
 
-    with ThreadPoolExecutor(len(chunks)) as pool:
-        outs = list(pool.map(run, chunks))
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:b], *outs)
+    # The first call of a shape runs one chunk alone: threads that all missed the compilation
+    # cache at once would each compile the same program.
+    key = (tuple((a.shape, str(a.dtype)) for a in chunks[0]), cfg)
+    outs = []
+    if key not in _SPLIT_COMPILED:
+        outs.append(run(chunks[0]))
+        _SPLIT_COMPILED.add(key)
+    with ThreadPoolExecutor(len(chunks) - len(outs)) as pool:
+        outs += list(pool.map(run, chunks[len(outs) :]))
+    return {k: np.concatenate([o[k] for o in outs])[:b] for k in outs[0]}
+
+
+_SPLIT_COMPILED: set = set()
+"""(chunk shapes, cfg) that ``retarget_arrays_split`` has run once (compiled)."""
 
 
 def _pad_time(x: np.ndarray, length: int) -> np.ndarray:
