@@ -101,6 +101,26 @@ def _steps(env_cfg, eval_cfg: EvalConfig) -> int:
     return eval_cfg.num_steps or env_cfg.episode_len
 
 
+def mjx_episode_fn(policy, env_cfg, m, num_steps: int, real_robot: bool = False) -> Callable:
+    """episode(arrays, key, noise_scale=None) -> metrics of one closed-loop MJX episode, arrays =
+    (params, norm, decoder_params) of a policy shaped like ``policy``; ``noise_scale`` (a scalar
+    or [3] per noise component, dexjax.sim.noise) replaces the task's when given."""
+    from dexjax.sim import env as senv
+
+    def episode(arrays, key, noise_scale=None):
+        params, norm, decoder_params = arrays
+        plan = make_plan_fn(dataclasses.replace(policy, params=params, norm=norm,
+                                                decoder_params=decoder_params))
+        state = senv.reset(m, env_cfg, key)
+        if noise_scale is not None:
+            state = state.replace(noise_scale=noise_scale)
+        carry, _ = rollout(policy.cfg.policy, plan, lambda s, a: senv.step(m, env_cfg, s, a),
+                           senv.observe, state, num_steps, real_robot=real_robot)
+        return senv.episode_metrics(env_cfg, carry.env)
+
+    return episode
+
+
 def make_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callable:
     """episodes(policy, keys [B]) -> per-episode metrics dict of [B] numpy arrays; one compiled
     program over the batch, its episodes sharded over every visible device. The policy's params,
@@ -110,24 +130,7 @@ def make_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callable
 
     env_cfg = dataclasses.replace(env_cfg, noise_scale=float(eval_cfg.noise))
     m = senv.make_mjx_model(env_cfg) if m is None else m
-    steps = _steps(env_cfg, eval_cfg)
-
-    def episode(arrays, key):
-        params, norm, decoder_params = arrays
-        plan = make_plan_fn(dataclasses.replace(policy, params=params, norm=norm,
-                                                decoder_params=decoder_params))
-        state = senv.reset(m, env_cfg, key)
-        carry, _ = rollout(
-            policy.cfg.policy,
-            plan,
-            lambda s, a: senv.step(m, env_cfg, s, a),
-            senv.observe,
-            state,
-            steps,
-            real_robot=eval_cfg.real_robot,
-        )
-        return senv.episode_metrics(env_cfg, carry.env)
-
+    episode = mjx_episode_fn(policy, env_cfg, m, _steps(env_cfg, eval_cfg), eval_cfg.real_robot)
     # Episodes are spread over every visible device (dexjax.parallel); one device: jit(vmap).
     run = make_sharded(episode, num_shared=1)
     return lambda pol, keys: run(((pol.params, pol.norm, pol.decoder_params),),

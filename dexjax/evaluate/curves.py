@@ -29,9 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dexjax.evaluate.backends import EvalConfig, evaluate_c, make_plan_fn
+from dexjax.evaluate.backends import EvalConfig, evaluate_c, make_plan_fn, mjx_episode_fn
 from dexjax.evaluate.metrics import episode_rows
-from dexjax.evaluate.rollout import rollout
 from dexjax.parallel import make_sharded
 from dexjax.sim import noise
 from dexjax.sim.cenv import CEnv
@@ -88,17 +87,8 @@ def make_level_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callab
     from dexjax.sim import env as senv  # MJX: imported when used, as in backends
 
     m = senv.make_mjx_model(env_cfg) if m is None else m
-    steps = eval_cfg.num_steps or env_cfg.episode_len
-
-    def episode(arrays, key, scales):
-        params, norm, decoder_params = arrays
-        plan = make_plan_fn(dataclasses.replace(policy, params=params, norm=norm,
-                                                decoder_params=decoder_params))
-        state = senv.reset(m, env_cfg, key).replace(noise_scale=scales)
-        carry, _ = rollout(policy.cfg.policy, plan, lambda s, a: senv.step(m, env_cfg, s, a),
-                           senv.observe, state, steps, real_robot=eval_cfg.real_robot)
-        return senv.episode_metrics(env_cfg, carry.env)
-
+    episode = mjx_episode_fn(policy, env_cfg, m, eval_cfg.num_steps or env_cfg.episode_len,
+                             eval_cfg.real_robot)
     run = make_sharded(episode, num_shared=1)
     return lambda pol, keys, scales, timings=None: run(
         ((pol.params, pol.norm, pol.decoder_params),), (np.asarray(keys), np.asarray(scales)),
