@@ -6,7 +6,8 @@ printed comparison table and figures, all in one results folder (layout: dexjax.
 sub-folder per stage). Each stage is skipped when its output is already there, and the training
 stages resume from their checkpoints, so an interrupted quickstart picks up where it stopped.
 summary.json keeps, per stage, the time and the content hash (sha256) of each input file or
-checkpoint it consumed (``stage_inputs``), from the run that did the stage.
+checkpoint it consumed (``stage_inputs``), from the run that did the stage; a stage whose
+recorded inputs have changed since is not reused (``check_unchanged``: a clear error instead).
 
 Scales: "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core CPU within
 15 minutes), "paper" (the paper's sizes; for one GPU).
@@ -188,6 +189,7 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
     vae_done = vae_finished(out / "vae", cfg.vae, cfg.vae_train) and (out / "vae_cover.json").exists()
     if vae_done:
         log("the VAE finished and its cover report exists: the prior is not needed again")
+        check_unchanged("vae", inputs, input_hashes(_existing([out / "prior" / "prior.npz"]), out))
     elif not (out / "prior" / "prior.npz").exists():
         prior_cfg = dataclasses.replace(cfg.prior, chunk_len=cfg.vae.chunk_len)
         if cfg.workspace_from_scene:
@@ -217,6 +219,9 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
     t0 = _stage(log, "VAE cover: prior coverage, decoder floor and decoded replay on the demos")
     env_cfg = task_config(index)
     if vae_done:
+        check_unchanged("cover", inputs, input_hashes(_existing(
+            [out / "prior" / "prior.npz", latest_checkpoint(out / "vae"),
+             *demo_files(out / "demos")]), out))
         report = json.loads((out / "vae_cover.json").read_text())
     else:
         report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
@@ -271,14 +276,16 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
             evaluator = EpochEvaluator(prep.env_cfg, {
                 f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=cfg.seed)
                 for n in cfg.noise_levels}, head=head)
+        policy_inputs = input_hashes([latest_checkpoint(prep.vae_dir),
+                                      *demo_files(out / "demos")], out)
+        check_unchanged(f"policy_{head}", inputs, policy_inputs)
         save_json(prep.env_cfg, out / f"policy_{head}" / TASK_FILE)
         fit = train_policy(tcfg, prep.demos, prep.vae_dir, out_dir=out / f"policy_{head}",
                            eval_fn=evaluator, log=log)
         if evaluator is not None:  # one row per episode and epoch, for the epoch curves
             ResultsDir(out / f"policy_{head}").write_table("episodes", evaluator.rows)
         timings[f"policy_{head}_s"] = time.perf_counter() - t0
-        inputs[f"policy_{head}"] = input_hashes([latest_checkpoint(prep.vae_dir),
-                                                 *demo_files(out / "demos")], out)
+        inputs[f"policy_{head}"] = policy_inputs
         eval_inputs = input_hashes([latest_checkpoint(out / f"policy_{head}")], out)
         for noise in cfg.noise_levels:
             t0 = time.perf_counter()
@@ -390,6 +397,32 @@ def stage_inputs(out: Path) -> dict[str, dict[str, str]]:
     content, dexjax.results.content_hash}); {} for a new folder."""
     path = out / "summary.json"
     return json.loads(path.read_text()).get("inputs", {}) if path.exists() else {}
+
+
+def check_unchanged(stage: str, recorded: dict[str, dict[str, str]], current: dict[str, str]
+                    ) -> None:
+    """Refuse to reuse a stage's output when an input it was made from has changed since.
+
+    Args:
+        stage: the stage's name in summary.json's ``inputs`` (e.g. "policy_latent").
+        recorded: the earlier run's hashes (``stage_inputs``); a stage it lacks is not checked
+            (a run interrupted before its summary was written).
+        current: the hashes of the same inputs now (``input_hashes``); an input no longer there
+            is not compared (a finished VAE does not need its prior again).
+
+    Raises:
+        ValueError naming the stage, the input and both hashes, on the first that differs.
+    """
+    for name, now in sorted(current.items()):
+        before = recorded.get(stage, {}).get(name)
+        if before is not None and before != now:
+            raise ValueError(f"stage {stage}: its input {name} changed since the stage was made "
+                             f"(sha256 {before[:12]}... then, {now[:12]}... now); use a new --out "
+                             "folder, or delete the stage's output to make it again")
+
+
+def _existing(paths) -> list[Path]:
+    return [Path(p) for p in paths if Path(p).exists()]
 
 
 def _as_json(cfg) -> dict:

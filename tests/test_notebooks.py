@@ -216,3 +216,36 @@ def test_quickstart_summary_records_each_stages_inputs(small_results):
         for noise in ("0", "1"):
             assert inputs[f"eval_{head}_noise{noise}"] == {
                 ckpt.relative_to(out).as_posix(): content_hash(ckpt)}
+
+
+def test_check_unchanged_names_the_changed_input():
+    from dexjax.pipeline import check_unchanged
+
+    recorded = {"cover": {"demos/index.json": "a" * 64, "prior/prior.npz": "b" * 64}}
+    check_unchanged("cover", recorded, {"demos/index.json": "a" * 64})  # same: reused
+    check_unchanged("policy_latent", recorded, {"demos/index.json": "c" * 64})  # no record
+    with pytest.raises(ValueError, match=r"stage cover: its input prior/prior.npz changed.*"
+                                         r"sha256 bbbbbbbbbbbb\.\.\. then, dddddddddddd\.\.\. now"):
+        check_unchanged("cover", recorded, {"demos/index.json": "a" * 64,
+                                            "prior/prior.npz": "d" * 64})
+
+
+def test_resume_refuses_a_stage_whose_input_changed(small_results, tmp_path):
+    """A finished quickstart folder whose demos were edited afterwards: preparing it again
+    refuses to reuse the cover report made from the old demos, naming the edited file."""
+    import dataclasses
+    import shutil
+
+    from dexjax.pipeline import prepare, quickstart_config, stage_inputs
+
+    out, source = small_results
+    if not source.startswith("dexjax quickstart"):
+        pytest.skip("needs a real quickstart folder")
+    copy = tmp_path / "results"
+    shutil.copytree(out, copy)
+    cfg = dataclasses.replace(quickstart_config("tiny"), real_sequence="")  # no retarget here
+    prepare(cfg, copy, log=lambda _: None, inputs=stage_inputs(copy))  # unchanged: reused
+    with (copy / "demos" / "index.json").open("a") as fh:
+        fh.write("\n")  # same JSON, other bytes
+    with pytest.raises(ValueError, match=r"stage cover: its input demos/index.json changed"):
+        prepare(cfg, copy, log=lambda _: None, inputs=stage_inputs(copy))
