@@ -127,8 +127,11 @@ class Checkpointer:
                         f"the model/optimiser it is restored into ({len(diff)} leaves differ): "
                         + "; ".join(diff[:6])
                     )
+        # every leaf restored onto this process's first device: the sharding saved with the
+        # checkpoint names the devices that wrote it (a CPU), which another machine lacks
         args = {
-            k: ocp.args.StandardRestore(None if t is None else jax.tree.map(_abstract, t))
+            k: ocp.args.StandardRestore(jax.tree.map(
+                _abstract, self._saved_tree(step, k) if t is None else t))
             for k, t in targets.items()
         }
         try:
@@ -144,6 +147,11 @@ class Checkpointer:
             k: jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), out[k]) for k in targets
         }, meta
 
+    def _saved_tree(self, step: int, name: str) -> Any:
+        """The saved pytree of item ``name`` at ``step`` as array metadata (shapes, dtypes)."""
+        meta = ocp.StandardCheckpointHandler().metadata(self.directory / str(step) / name)
+        return getattr(meta, "tree", meta)
+
     def _resolve(self, step: int | None) -> int:
         steps = self.all_steps()
         if not steps:
@@ -158,6 +166,8 @@ class Checkpointer:
 
 
 def _abstract(x: Any) -> jax.ShapeDtypeStruct:
+    """The shape and dtype of a leaf, placed on this process's first device."""
     return jax.ShapeDtypeStruct(
-        np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype
+        np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype,
+        sharding=jax.sharding.SingleDeviceSharding(jax.local_devices()[0]),
     )
