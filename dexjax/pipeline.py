@@ -276,16 +276,15 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
             evaluator = EpochEvaluator(prep.env_cfg, {
                 f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=cfg.seed)
                 for n in cfg.noise_levels}, head=head)
-        policy_inputs = input_hashes([latest_checkpoint(prep.vae_dir),
-                                      *demo_files(out / "demos")], out)
-        check_unchanged(f"policy_{head}", inputs, policy_inputs)
+        if f"policy_{head}" in inputs:  # made by an earlier run: from the same inputs only
+            check_unchanged(f"policy_{head}", inputs, _policy_inputs(out, prep))
         save_json(prep.env_cfg, out / f"policy_{head}" / TASK_FILE)
         fit = train_policy(tcfg, prep.demos, prep.vae_dir, out_dir=out / f"policy_{head}",
                            eval_fn=evaluator, log=log)
         if evaluator is not None:  # one row per episode and epoch, for the epoch curves
             ResultsDir(out / f"policy_{head}").write_table("episodes", evaluator.rows)
         timings[f"policy_{head}_s"] = time.perf_counter() - t0
-        inputs[f"policy_{head}"] = policy_inputs
+        inputs[f"policy_{head}"] = _policy_inputs(out, prep)
         eval_inputs = input_hashes([latest_checkpoint(out / f"policy_{head}")], out)
         for noise in cfg.noise_levels:
             t0 = time.perf_counter()
@@ -397,6 +396,11 @@ def stage_inputs(out: Path) -> dict[str, dict[str, str]]:
     content, dexjax.results.content_hash}); {} for a new folder."""
     path = out / "summary.json"
     return json.loads(path.read_text()).get("inputs", {}) if path.exists() else {}
+
+
+def _policy_inputs(out: Path, prep: Prepared) -> dict[str, str]:
+    """The input hashes of a policy stage: the VAE checkpoint it decodes with, the demos."""
+    return input_hashes([latest_checkpoint(prep.vae_dir), *demo_files(out / "demos")], out)
 
 
 def check_unchanged(stage: str, recorded: dict[str, dict[str, str]], current: dict[str, str]
