@@ -10,7 +10,10 @@
                           "inputs": per stage, the content hash of each input file
                           (``input_hashes``)
 
-Tables are CSV (the standard library writes them; no pandas needed): a header line, then rows.
+Tables are CSV (the standard library writes them): a header line, then rows. Every table and
+column dexjax writes is named in ``dexjax.schema`` with its unit; ``ResultsDir.write_table``
+refuses a column the schema does not give that table (``dexjax.schema.SchemaError``). Analysis
+reads them back as pandas DataFrames (``dexjax.analysis``).
 
 Every file is written atomically (``atomic_open``): a crash mid-write leaves the previous file
 (or none), never a half-written one.
@@ -29,6 +32,7 @@ import secrets
 from pathlib import Path
 from typing import IO, Any, Iterable, Iterator, Mapping
 
+from dexjax import schema
 from dexjax.configs import to_dict
 
 
@@ -60,7 +64,15 @@ class ResultsDir:
         return (self.path / "checkpoints").absolute()
 
     def write_table(self, name: str, rows: Iterable[Mapping[str, Any]]) -> Path:
-        """Write rows (dicts with the same keys, in order of first appearance) as CSV."""
+        """Write rows (dicts with the same keys, in order of first appearance) as CSV.
+
+        Raises:
+          dexjax.schema.SchemaError: ``name`` is a table of the schema and a column is not one of
+            its columns (an old name included), naming it; nothing is written.
+        """
+        rows = list(rows)
+        schema.check_written(name, dict.fromkeys(k for r in rows for k in r),
+                             where=str(self.path / "tables" / f"{name}.csv"))
         return write_csv(self.table_path(name), rows)
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:

@@ -53,9 +53,9 @@ class _Unprintable:
 def test_results_dir_files_survive_a_crash(tmp_path, monkeypatch):
     rd = ResultsDir(tmp_path)
     rows = [{"seed": 0, "loss": 0.5}, {"seed": 1, "loss": 0.25}]
-    table = rd.write_table("metrics", rows)
+    table = rd.write_table("losses", rows)  # a table the schema does not name: any columns
     with pytest.raises(_Crash):  # crash mid-write, after the header and the first row
-        rd.write_table("metrics", [{"seed": 2, "loss": 1.0}, {"seed": 3, "loss": _Unprintable()}])
+        rd.write_table("losses", [{"seed": 2, "loss": 1.0}, {"seed": 3, "loss": _Unprintable()}])
     assert read_csv(table) == rows
     config = rd.write_config({"lr": 1e-3}, study="t")
     summary = rd.write_summary({"step": 40})
@@ -67,7 +67,7 @@ def test_results_dir_files_survive_a_crash(tmp_path, monkeypatch):
     assert json.loads(config.read_text())["lr"] == 1e-3
     assert json.loads(summary.read_text()) == {"step": 40}
     assert sorted(p.name for p in tmp_path.rglob("*")) == [
-        "config.json", "metrics.csv", "summary.json", "tables"]
+        "config.json", "losses.csv", "summary.json", "tables"]
 
 
 def _half_savez(fh, **_arrays):

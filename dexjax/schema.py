@@ -1,0 +1,319 @@
+"""The one results schema: every table dexjax writes and every column of it, named once here with
+its unit and meaning.
+
+A table is ``<run>/tables/<name>.csv`` (dexjax.results); its columns are ``Column`` objects, which
+are strings (use them as dict keys, pandas labels, CSV headers) that also carry ``unit`` and
+``meaning``. Code that writes or reads a column uses the constant from here, never a literal, so a
+name changes in one place.
+
+Units: ``m`` metres, ``mm`` millimetres, ``rad`` radians, ``deg`` degrees, ``s`` seconds,
+``nats``, ``x sigma`` (a factor on the paper's observation-noise sigmas: 2 deg joints, 5 mm
+positions, 1 deg orientations; dexjax.sim.noise), ``fraction`` (0..1), ``count``, ``bool``, and
+``""`` for labels (strings) and indices.
+
+Reading a table written before this schema (``check_columns``): a column under an old name is
+renamed through ``RENAMES`` (one entry per old name, with the reason); a column that is neither a
+column of the table nor an old name raises ``SchemaError`` naming it. Nothing is guessed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Sequence
+
+
+class Column(str):
+    """A column name (a ``str``) with its unit and meaning."""
+
+    unit: str
+    meaning: str
+
+    def __new__(cls, name: str, unit: str, meaning: str) -> Column:
+        self = super().__new__(cls, name)
+        self.unit, self.meaning = unit, meaning
+        return self
+
+    def __getnewargs__(self) -> tuple[str, str, str]:  # pickling keeps unit and meaning
+        return (str(self), self.unit, self.meaning)
+
+
+class SchemaError(ValueError):
+    """A table's columns do not match the schema (the message names the column and the table)."""
+
+
+# ------------------------------------------------------------------ episode rows (evaluate)
+
+CONFIG = Column("config", "", "name of the evaluation condition: the quickstart's final "
+                "evaluation and `dexjax evaluate` use the head (or --name); an epoch evaluation "
+                "'noise<scale>'; a noise-curve level '<component>/noise=<scale>'")
+SEED = Column("seed", "", "the seed of the row: an evaluation's seed in episode tables (episode "
+              "keys derive from it; the training seed is train_seed), the training seed in the "
+              "VAE sweep")
+EPISODE = Column("episode", "", "index of the episode within its evaluation (0, 1, ...)")
+FINAL_DIST = Column("final_dist_m", "m", "distance from the cube's final position to the goal; "
+                    "NaN for an episode that went NaN. In aggregate tables: the mean over the "
+                    "group's episodes that did not go NaN")
+SUCCESS = Column("success", "bool", "the episode lifted the cube to within the task's success "
+                 "threshold of the goal (False for a NaN episode)")
+LIFTED = Column("lifted", "bool", "the cube left the table")
+NAN = Column("nan", "bool", "the simulation went NaN; such an episode is counted apart and never "
+             "averaged in")
+NOISE = Column("noise", "x sigma", "observation-noise scale of the evaluation (0: clean)")
+BACKEND = Column("backend", "", "simulator: 'mjx' (vmapped, GPUs) or 'c' (C MuJoCo, CPUs)")
+REAL_ROBOT = Column("real_robot", "bool", "the commanded actions were fed back as robot state "
+                    "(the paper's real robot has no joint encoders)")
+HEAD = Column("head", "", "the policy head: 'latent' (predicts z, decoded by the frozen VAE "
+              "decoder) or 'direct' (predicts the action chunk)")
+POLICY = Column("policy", "", "a trained policy's name in a study of several policy folders: "
+                "its head, or '<head>@<folder>' when heads repeat")
+EPOCH = Column("epoch", "count", "training epochs done when the row was made (policy "
+               "training: the epoch, 1-based)")
+TRAIN_SEED = Column("train_seed", "", "the seed the evaluated policy was trained with")
+NUM_DEMOS = Column("num_demos", "count", "demonstrations the policy was trained on")
+COMPONENT = Column("component", "", "which observations the noise reaches: 'all', 'joint' (hand "
+                   "joint angles), 'pos' (wrist and object positions), 'rot' (orientations)")
+
+# ------------------------------------------------------------------ aggregates
+
+EPISODES = Column("episodes", "count", "episodes in the group, NaN ones included")
+NAN_EPISODES = Column("nan_episodes", "count", "episodes of the group that went NaN (left out "
+                      "of every mean)")
+SUCCESS_RATE = Column("success_rate", "fraction", "mean of success over the group's episodes "
+                      "that did not go NaN")
+LIFTED_RATE = Column("lifted_rate", "fraction", "mean of lifted over the group's episodes that "
+                     "did not go NaN")
+
+
+def interval(col: Column) -> tuple[Column, Column]:
+    """The columns of the 95% percentile-bootstrap interval of an aggregated column:
+    ``<col>_lo`` and ``<col>_hi``, in its unit."""
+    return tuple(Column(f"{col}_{end}", col.unit, f"{word} bound of the 95% bootstrap interval "
+                        f"of {col}") for end, word in (("lo", "lower"), ("hi", "upper")))
+
+
+FINAL_DIST_LO, FINAL_DIST_HI = interval(FINAL_DIST)
+SUCCESS_RATE_LO, SUCCESS_RATE_HI = interval(SUCCESS_RATE)
+LIFTED_RATE_LO, LIFTED_RATE_HI = interval(LIFTED_RATE)
+AGGREGATED = ((FINAL_DIST, FINAL_DIST), (SUCCESS, SUCCESS_RATE), (LIFTED, LIFTED_RATE))
+"""(episode column, its aggregate column) for every column an episode aggregate averages."""
+
+# a group summary of any one column (dexjax.analysis.stats.aggregate; shown, not written)
+N = Column("n", "count", "rows averaged (neither NaN nor flagged)")
+N_NAN = Column("n_nan", "count", "rows left out: value NaN, infinite or missing, or flagged NaN")
+MEAN = Column("mean", "as the value", "mean of the value over the rows averaged")
+STD = Column("std", "as the value", "sample standard deviation (ddof 1; NaN for n < 2)")
+CI_LO = Column("ci_lo", "as the value", "lower bound of the percentile-bootstrap interval")
+CI_HI = Column("ci_hi", "as the value", "upper bound of the percentile-bootstrap interval")
+
+# ------------------------------------------------------------------ training
+
+STEP = Column("step", "count", "optimiser steps done")
+LOSS = Column("loss", "normalised", "training objective: per epoch (policy: behaviour-cloning "
+              "loss through the decoder) or the mean over the logged block of steps (VAE: "
+              "reconstruction + hidden + weighted KL)")
+RECON = Column("recon", "normalised", "VAE reconstruction MSE per chunk element")
+HIDDEN = Column("hidden", "normalised", "VAE hidden-state reconstruction MSE")
+KL = Column("kl", "nats", "KL divergence of the posterior from N(0, I), per chunk")
+KL_WEIGHT = Column("kl_weight", "", "the KL term's weight at that step (warm-up)")
+GRAD_NORM = Column("grad_norm", "", "global norm of the gradient")
+TIME_S = Column("time_s", "s", "seconds since the run (or its resume) started")
+VAL_RECON = Column("val_recon", "normalised", "validation reconstruction MSE (z = posterior mean)")
+VAL_HIDDEN = Column("val_hidden", "normalised", "validation hidden-state MSE")
+VAL_KL = Column("val_kl", "nats", "validation KL per chunk")
+VAL_JOINT_RAD = Column("val_joint_rad", "rad", "validation mean |error| over the 16 hand joints")
+VAL_WRIST_MM = Column("val_wrist_mm", "mm", "validation mean |error| per wrist coordinate")
+VAL_WRIST_DIST_MM = Column("val_wrist_dist_mm", "mm", "validation Euclidean wrist error")
+VAL_ROT_DEG = Column("val_rot_deg", "deg", "validation wrist rotation error (geodesic angle)")
+VALIDATION = (VAL_RECON, VAL_HIDDEN, VAL_KL, VAL_JOINT_RAD, VAL_WRIST_MM, VAL_WRIST_DIST_MM,
+              VAL_ROT_DEG)
+
+# the VAE sweep
+LATENT_DIM = Column("latent_dim", "", "latent size D")
+CHUNK_LEN = Column("chunk_len", "frames", "chunk length N (30 fps)")
+COMPRESSION = Column("compression", "fraction", "D / (N x 25): latent size over chunk size")
+TRAIN_WINDOWS = Column("train_windows", "count", "training windows of the prior")
+FINAL_TRAIN_LOSS = Column("final_train_loss", "normalised", "mean training loss of the last 10 "
+                          "logged blocks")
+SEEDS_IN_PROGRAM = Column("seeds_in_program", "count", "seeds trained in the one compiled program")
+COMPILE_S = Column("compile_s", "s", "compile time of the program")
+TRAIN_S = Column("train_s", "s", "run time of the program (all its seeds)")
+TRAIN_S_PER_SEED = Column("train_s_per_seed", "s", "train_s / seeds_in_program")
+
+# retargeting
+FRAME = Column("frame", "", "frame index of the sequence")
+FINGER = Column("finger", "", "thumb, index, middle, ring or pinky")
+RESIDUAL_M = Column("residual_m", "m", "fingertip distance to its (scaled) human target after IK")
+CONVERGED = Column("converged", "bool", "the finger's IK met its tolerance")
+
+# added when tables are read (dexjax.analysis.results), never written
+RUN = Column("run", "", "the run's folder relative to the opened results folder")
+
+# ------------------------------------------------------------------ kept episodes (rollouts/*.npz)
+# The keys of a kept episode's file (dexjax.evaluate.backends.save_rollout) and of the LeRobot
+# export's ``dexjax/`` columns. They still carry the names files had before this schema, which
+# dexjax/data/lerobot.py exports: ROLLOUT_POLICY is the row's CONFIG, ROLLOUT_NOISE its NOISE,
+# ROLLOUT_FINAL_DIST its FINAL_DIST. To be renamed with lerobot.py and its tests.
+ROLLOUT_POLICY = Column("policy", "", "the CONFIG of the evaluation the episode belongs to")
+ROLLOUT_NOISE = Column("noise_scale", "x sigma", "the NOISE of the evaluation")
+ROLLOUT_FINAL_DIST = Column("final_distance_m", "m", "the episode's FINAL_DIST")
+FPS = Column("fps", "1/s", "control steps per second")
+ROLLOUT_META = (ROLLOUT_POLICY, ROLLOUT_NOISE, SEED, EPISODE, SUCCESS, ROLLOUT_FINAL_DIST, FPS)
+
+
+# ------------------------------------------------------------------ tables
+
+
+@dataclasses.dataclass(frozen=True)
+class TableSpec:
+    """One kind of table: ``tables/<name>.csv``.
+
+    Attributes:
+        name: the file stem.
+        meaning: one line: what one row is.
+        columns: every column it may hold, in writing order.
+        per_condition: columns that appear once per evaluation condition, as
+            ``<condition>/<column>`` (``condition_column``).
+    """
+
+    name: str
+    meaning: str
+    columns: tuple[Column, ...]
+    per_condition: tuple[Column, ...] = ()
+
+    def __post_init__(self):
+        names = [*self.columns, *self.per_condition]
+        if len(set(names)) != len(names):
+            raise ValueError(f"schema table {self.name!r} names a column twice: {names}")
+
+    def column(self, name: str) -> Column:
+        """The Column called ``name`` (``<condition>/<column>``: the per-condition one).
+        SchemaError naming it and the table's columns when there is none."""
+        for c in self.columns:
+            if c == name:
+                return c
+        condition, _, base = name.rpartition("/")
+        for c in self.per_condition if condition else ():
+            if c == base:
+                return condition_column(condition, c)
+        per = (f", and <condition>/ of {list(self.per_condition)}" if self.per_condition else "")
+        raise SchemaError(f"table {self.name!r} has no column {name!r}; its columns: "
+                          f"{list(self.columns)}{per}")
+
+
+EPISODE_COLUMNS = (CONFIG, SEED, EPISODE, FINAL_DIST, SUCCESS, LIFTED, NAN)
+"""The columns of every episode row (dexjax.evaluate.metrics.episode_rows), in order."""
+CONDITION_COLUMNS = (NOISE, BACKEND, REAL_ROBOT, HEAD, POLICY, EPOCH, TRAIN_SEED, NUM_DEMOS,
+                     COMPONENT)
+"""The columns that say which condition an episode ran in (added per evaluation or study)."""
+AGGREGATE_COLUMNS = (EPISODES, NAN_EPISODES, FINAL_DIST, FINAL_DIST_LO, FINAL_DIST_HI,
+                     SUCCESS_RATE, SUCCESS_RATE_LO, SUCCESS_RATE_HI, LIFTED_RATE, LIFTED_RATE_LO,
+                     LIFTED_RATE_HI)
+"""The columns of an episode aggregate after its group keys (dexjax.evaluate.metrics.aggregate)."""
+
+EPISODES_TABLE = TableSpec(
+    "episodes", "one closed-loop episode (evaluate, the quickstart's eval/ and policy runs, every "
+    "study)", EPISODE_COLUMNS + CONDITION_COLUMNS)
+AGGREGATE_TABLE = TableSpec(
+    "aggregate", "one group of episodes (its condition columns), means with 95% bootstrap "
+    "intervals", (CONFIG, *CONDITION_COLUMNS, *AGGREGATE_COLUMNS))
+CURVES_TABLE = TableSpec(
+    "curves", "one noise level of one policy's robustness curve (experiments/noise_curves.py)",
+    (POLICY, HEAD, COMPONENT, NOISE, *AGGREGATE_COLUMNS))
+POLICY_LOSS_TABLE = TableSpec("policy_loss", "one behaviour-cloning epoch", (EPOCH, LOSS))
+POLICY_EVALS_TABLE = TableSpec(
+    "policy_evals", "one evaluation during policy training (aggregates per condition)", (EPOCH,),
+    per_condition=(FINAL_DIST, SUCCESS_RATE, NAN_EPISODES))
+VAE_METRICS_TABLE = TableSpec(
+    "metrics", "one logged block of VAE training steps (validation columns on evaluation steps "
+    "only)", (STEP, LOSS, RECON, HIDDEN, KL, KL_WEIGHT, GRAD_NORM, TIME_S, *VALIDATION))
+SWEEP_TABLE = TableSpec(
+    "sweep", "one (D, N, seed) of the VAE sweep (experiments/vae_sweep.py)",
+    (LATENT_DIM, CHUNK_LEN, SEED, COMPRESSION, TRAIN_WINDOWS, *VALIDATION, FINAL_TRAIN_LOSS,
+     SEEDS_IN_PROGRAM, COMPILE_S, TRAIN_S, TRAIN_S_PER_SEED))
+REAL_SEQUENCE_TABLE = TableSpec(
+    "real_sequence", "one finger of one frame of the retargeted real sequence",
+    (FRAME, FINGER, RESIDUAL_M, CONVERGED))
+
+TABLES: dict[str, TableSpec] = {t.name: t for t in (
+    EPISODES_TABLE, AGGREGATE_TABLE, CURVES_TABLE, POLICY_LOSS_TABLE, POLICY_EVALS_TABLE,
+    VAE_METRICS_TABLE, SWEEP_TABLE, REAL_SEQUENCE_TABLE)}
+"""Every table dexjax writes, by file stem."""
+
+RENAMES: dict[str, dict[str, Column]] = {
+    # Other names of today's columns, per table: dexjax's evaluation never wrote them in these
+    # tables (`git log -S`), but the notebooks before this schema accepted them (guessing between
+    # names) and kept-episode files use them (ROLLOUT_*), so a table made by hand or by another
+    # tool with them is read with the column renamed. `config` is not renamed to `head`: it held
+    # the head only in some runs (the quickstart's eval/), so an old table without `head` is read
+    # as it is, and code that needs `head` names the missing column.
+    name: {"final_distance_m": FINAL_DIST, "final_dist": FINAL_DIST, "noise_scale": NOISE}
+    for name in (EPISODES_TABLE.name, AGGREGATE_TABLE.name)
+}
+
+
+def condition_column(condition: str, col: Column) -> Column:
+    """The column ``<condition>/<col>`` of a per-condition table (policy_evals), e.g.
+    ``noise1/final_dist_m``."""
+    return Column(f"{condition}/{col}", col.unit, f"{col.meaning} (condition {condition})")
+
+
+def check_columns(table: str, columns: Iterable[str], where: str = "") -> dict[str, Column]:
+    """The renames that bring a table's columns to the schema's names.
+
+    Args:
+        table: the table's name (file stem); a table the schema does not name is not checked.
+        columns: its columns as read.
+        where: the file, for the message.
+
+    Returns:
+        {old name: new Column} for each column under an old name (``RENAMES``); {} when every
+        column is the schema's.
+
+    Raises:
+        SchemaError: a column is neither the table's nor an old name of one (naming it), or an
+            old name and its new name are both present.
+    """
+    spec = TABLES.get(table)
+    if spec is None:
+        return {}
+    columns = list(columns)
+    renames = {c: RENAMES.get(table, {})[c] for c in columns if c in RENAMES.get(table, {})}
+    for old, new in renames.items():
+        if new in columns:
+            raise SchemaError(f"table {table!r}{where and f' ({where})'} holds both {old!r} and "
+                              f"{new!r} (its new name); expected one")
+    for c in columns:
+        if c not in renames:
+            try:
+                spec.column(c)
+            except SchemaError as e:
+                raise SchemaError(f"{e}{where and f' (in {where})'}") from None
+    return renames
+
+
+def check_written(table: str, columns: Iterable[str], where: str = "") -> None:
+    """SchemaError naming the column when a table of the schema is about to be written with a
+    column that is not one of its own (an old name included: ``RENAMES`` is for reading only)."""
+    columns = list(columns)
+    old = check_columns(table, columns, where)
+    if old:
+        first = next(iter(old))
+        raise SchemaError(f"table {table!r}{where and f' ({where})'}: column {first!r} is an old "
+                          f"name; write it as {old[first]!r}")
+
+
+def describe(table: str | TableSpec) -> list[dict[str, str]]:
+    """One dict per column of a table: column, unit, meaning (for docs and notebooks)."""
+    spec = TABLES[table] if isinstance(table, str) else table
+    return [{"column": str(c), "unit": c.unit, "meaning": c.meaning}
+            for c in (*spec.columns, *spec.per_condition)]
+
+
+def require(columns: Sequence[str], *wanted: str, where: str = "a table") -> None:
+    """KeyError naming the missing columns, ``where`` they were looked for and the columns there
+    are, when any of ``wanted`` is not among ``columns``."""
+    missing = [w for w in wanted if w not in columns]
+    if missing:
+        raise KeyError(f"{where} has no column(s) {missing}; it has {list(columns)}")
+
+
