@@ -1,21 +1,25 @@
-"""dexjax.analysis: results loading, config joins, bootstrap (against scipy), aggregation, plots."""
+"""dexjax.analysis: results loading into pandas, config joins, the schema's names on reading
+(old names mapped, unknown ones named), bootstrap (against scipy), aggregation, plots."""
 
 import json
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy import stats as sps
 
+from dexjax import schema as S
 from dexjax.analysis import (
     aggregate,
-    bootstrap_ci,
+    bootstrap_interval,
     flatten_config,
     load_results,
+    read_table,
     relative_reduction,
+    require,
 )
-from dexjax.analysis.results import Table
-from dexjax.results import ResultsDir
+from dexjax.results import ResultsDir, write_csv
 
 # ---------------------------------------------------------------- results folders
 
@@ -26,11 +30,10 @@ def tree(tmp_path):
     root = ResultsDir(tmp_path / "study")
     root.write_config({"scale": "tiny", "vae": {"latent_dim": 8, "chunk_len": 5}}, study="qs")
     ev = ResultsDir(root.path / "eval")
-    ev.write_config({"episodes": 4, "noise_scale": 9.0}, study="eval")
+    ev.write_config({"episodes": 4, "noise": 9.0}, study="eval")
     ev.write_table("episodes", [
-        {"policy": "latent", "noise_scale": 1.0, "seed": 0, "final_distance_m": 0.01, "nan": False},
-        {"policy": "direct", "noise_scale": 1.0, "seed": 0, "final_distance_m": float("nan"),
-         "nan": True},
+        {"head": "latent", "noise": 1.0, "seed": 0, "final_dist_m": 0.01, "nan": False},
+        {"head": "direct", "noise": 1.0, "seed": 0, "final_dist_m": float("nan"), "nan": True},
     ])
     sw = ResultsDir(root.path / "sweep")
     sw.write_config({"seeds": [0, 1], "vae": {"latent_dim": 99}}, study="sweep")
@@ -52,26 +55,25 @@ def test_load_results_finds_sub_runs_and_joins_configs(tree):
     res = load_results(tree)
     assert res.names == [".", "eval", "sweep", "sweep/runs/d4"]  # checkpoints/ not searched
     ep = res.table("episodes")
-    assert len(ep) == 2
-    row = ep[0]
+    assert isinstance(ep, pd.DataFrame) and len(ep) == 2
+    row = ep.iloc[0]
     assert row["run"] == "eval"
     assert row["scale"] == "tiny" and row["vae.latent_dim"] == 8  # inherited from the parent
     assert row["study"] == "eval"  # own key wins
-    assert row["noise_scale"] == 1.0  # table column wins over the config key
-    assert math.isnan(ep.column("final_distance_m")[1])
-    assert [r["run"] for r in res.table("sweep")] == ["sweep"]  # outermost only by default
+    assert row["noise"] == 1.0  # table column wins over the config key
+    assert math.isnan(ep["final_dist_m"].iloc[1]) and ep["nan"].dtype == bool
+    assert res.table("sweep")["run"].tolist() == ["sweep"]  # outermost only by default
     sweep = res.table("sweep", nested="all")
-    assert [r["run"] for r in sweep] == ["sweep", "sweep/runs/d4"]
-    assert sweep[1]["vae.latent_dim"] == 99 and sweep[1]["seeds"] == (0, 1)
+    assert sweep["run"].tolist() == ["sweep", "sweep/runs/d4"]
+    assert sweep.iloc[1]["vae.latent_dim"] == 99 and sweep.iloc[1]["seeds"] == (0, 1)
     assert res.run("d4").name == "sweep/runs/d4"
-    arr = sweep.to_numpy(["latent_dim", "chunk_len", "val_joint_rad", "run"])
-    assert arr.dtype["latent_dim"] == np.int64 and arr["chunk_len"].tolist() == [5, 10]
+    assert sweep["latent_dim"].dtype == np.int64 and sweep["chunk_len"].tolist() == [5, 10]
 
 
 def test_load_results_several_roots(tree, tmp_path):
     other = ResultsDir(tmp_path / "noise_robustness")
     other.write_config({"epochs": [1, 2]}, study="noise")
-    other.write_table("episodes", [{"policy": "latent", "epoch": 1, "final_distance_m": 0.5}])
+    other.write_table("episodes", [{"head": "latent", "epoch": 1, "final_dist_m": 0.5}])
     res = load_results([tree, other.path])
     assert "study/eval" in res.names and "noise_robustness" in res.names
     assert len(res.table("episodes")) == 3
@@ -86,10 +88,7 @@ def test_clear_errors(tree, tmp_path):
     with pytest.raises(FileNotFoundError, match="run 'sweep' .* has no table 'episodes'"):
         res.run("sweep").table("episodes")
     with pytest.raises(KeyError, match=r"episodes.csv.*no column\(s\) \['success'\]"):
-        res.table("episodes").column("success")
-    with pytest.raises(KeyError, match="none of the columns"):
-        res.table("episodes").pick("final_dist", "distance")
-    assert res.table("episodes").pick("final_dist", "final_distance_m") == "final_distance_m"
+        require(res.table("episodes"), "success")
     with pytest.raises(KeyError, match="no run 'nothing'"):
         res.run("nothing")
     with pytest.raises(FileNotFoundError, match="does not exist"):
@@ -101,16 +100,32 @@ def test_clear_errors(tree, tmp_path):
     (tmp_path / "bad" / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_results(tmp_path / "bad")
-    t = Table([{"a": "x"}], name="t")
     with pytest.raises(ValueError, match="column 'a' row 0 holds 'x'"):
-        t.column("a")
+        aggregate(pd.DataFrame({"a": ["x"]}), (), "a")
 
 
-def test_where_and_unique():
-    t = Table([{"p": "a", "v": 1}, {"p": "b", "v": 2}, {"p": "a", "v": 3}])
-    assert t.unique("p") == ["a", "b"]
-    assert t.where(p="a").column("v").tolist() == [1.0, 3.0]
-    assert len(t.where(lambda r: r["v"] > 1)) == 2
+def test_old_column_names_are_renamed_and_unknown_ones_named(tmp_path):
+    """A table written with the names used before the schema is read with today's names (the
+    one RENAMES table); a column that is neither raises, naming it and the file; writing an old
+    name through the results writer is refused."""
+    path = write_csv(tmp_path / "tables" / "episodes.csv", [
+        {"config": "latent", "noise_scale": 1.0, "final_distance_m": 0.02, "nan": False}])
+    ep = read_table(path)
+    assert list(ep.columns) == ["config", "noise", "final_dist_m", "nan"]
+    assert ep["final_dist_m"].tolist() == [0.02] and ep["noise"].tolist() == [1.0]
+    res = load_results(tmp_path)
+    assert res.runs_with("episodes", ["noise"]) == res.runs  # the header is renamed too
+    write_csv(path, [{"config": "latent", "final_distance_cm": 2.0}])
+    with pytest.raises(S.SchemaError, match=r"'episodes' has no column 'final_distance_cm'.*"
+                                            r"episodes\.csv"):
+        read_table(path)
+    write_csv(path, [{"final_dist_m": 0.1, "final_dist": 0.1}])
+    with pytest.raises(S.SchemaError, match="both 'final_dist' and 'final_dist_m'"):
+        read_table(path)
+    with pytest.raises(S.SchemaError, match="'noise_scale' is an old name; write it as 'noise'"):
+        ResultsDir(tmp_path).write_table("episodes", [{"noise_scale": 1.0}])
+    mine = read_table(write_csv(tmp_path / "mine.csv", [{"anything": 1}]))  # not the schema's
+    assert list(mine.columns) == ["anything"]
 
 
 # ---------------------------------------------------------------- bootstrap against scipy
@@ -119,7 +134,7 @@ def test_where_and_unique():
 @pytest.mark.parametrize("n,confidence,batch", [(7, 0.95, None), (50, 0.9, None), (33, 0.95, 64)])
 def test_bootstrap_ci_matches_scipy_percentile(n, confidence, batch):
     x = np.random.default_rng(n).lognormal(size=n)
-    ours = bootstrap_ci(x, confidence=confidence, n_resamples=999, seed=3, batch=batch)
+    ours = bootstrap_interval(x, confidence=confidence, n_resamples=999, seed=3, batch=batch)
     ref = sps.bootstrap((x,), np.mean, confidence_level=confidence, n_resamples=999,
                         method="percentile", batch=batch, rng=np.random.default_rng(3),
                         vectorized=True).confidence_interval
@@ -128,7 +143,7 @@ def test_bootstrap_ci_matches_scipy_percentile(n, confidence, batch):
 
 def test_bootstrap_ci_statistically_agrees_with_scipy_other_seed():
     x = np.random.default_rng(0).normal(1.0, 2.0, size=200)
-    ours = bootstrap_ci(x, n_resamples=4000, seed=1)
+    ours = bootstrap_interval(x, n_resamples=4000, seed=1)
     ref = sps.bootstrap((x,), np.mean, n_resamples=4000, method="percentile",
                         rng=np.random.default_rng(12345)).confidence_interval
     np.testing.assert_allclose(ours, (ref.low, ref.high), atol=0.05)
@@ -153,12 +168,12 @@ def test_relative_reduction_matches_scipy_two_sample():
 
 def test_bootstrap_ci_bad_input():
     with pytest.raises(ValueError, match="non-finite"):
-        bootstrap_ci(np.array([1.0, np.nan]))
+        bootstrap_interval(np.array([1.0, np.nan]))
     with pytest.raises(ValueError, match="non-empty"):
-        bootstrap_ci(np.array([]))
+        bootstrap_interval(np.array([]))
     with pytest.raises(ValueError, match="confidence=1.5"):
-        bootstrap_ci(np.array([1.0, 2.0]), confidence=1.5)
-    assert bootstrap_ci(np.array([2.5])) == (2.5, 2.5)
+        bootstrap_interval(np.array([1.0, 2.0]), confidence=1.5)
+    assert bootstrap_interval(np.array([2.5])) == (2.5, 2.5)
 
 
 # ---------------------------------------------------------------- aggregation
@@ -174,7 +189,7 @@ def test_aggregate_flags_nan_and_never_averages_them():
         {"policy": "direct", "noise": 1.0, "d": float("inf"), "nan": False},
         {"policy": "direct", "noise": 0.0, "d": 0.2, "nan": False},
     ]
-    agg = aggregate(rows, ("policy", "noise"), "d", n_resamples=200)
+    agg = aggregate(rows, ("policy", "noise"), "d", n_resamples=200).to_dict("records")
     by = {(r["policy"], r["noise"]): r for r in agg}
     lat = by[("latent", 1.0)]
     assert (lat["n"], lat["n_nan"]) == (2, 3)
@@ -190,10 +205,11 @@ def test_aggregate_flags_nan_and_never_averages_them():
 
 def test_aggregate_ci_equals_bootstrap_ci_and_success_rate():
     rows = [{"g": 0, "success": bool(i % 3), "x": float(i)} for i in range(20)]
-    (row,) = aggregate(rows, (), "success", n_resamples=300, seed=4)
+    (row,) = aggregate(rows, (), "success", n_resamples=300, seed=4).to_dict("records")
     assert row["mean"] == pytest.approx(np.mean([bool(i % 3) for i in range(20)]))
-    (rx,) = aggregate(rows, "g", "x", n_resamples=300, seed=4)
-    assert (rx["ci_lo"], rx["ci_hi"]) == bootstrap_ci(np.arange(20.0), n_resamples=300, seed=4)
+    (rx,) = aggregate(rows, "g", "x", n_resamples=300, seed=4).to_dict("records")
+    assert (rx["ci_lo"], rx["ci_hi"]) == bootstrap_interval(np.arange(20.0), n_resamples=300,
+                                                            seed=4)
     with pytest.raises(KeyError, match="no column"):
         aggregate(rows, "policy", "x")
 
@@ -229,19 +245,19 @@ def test_error_curves_bands_and_lines(plt):
     from dexjax.analysis import plots
 
     rng = np.random.default_rng(0)
-    rows = [{"policy": p, "noise_scale": 1.0, "epoch": e, "final_distance_m": rng.uniform(),
+    rows = [{"head": p, "noise": 1.0, "epoch": e, "final_dist_m": rng.uniform(),
              "nan": False} for p in ("latent", "direct") for e in (10, 20, 30) for _ in range(5)]
     rows[0]["nan"] = True
     ax = plots.error_vs_epochs(rows)
     assert len(ax.lines) == 2 and len(ax.collections) == 2
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
     assert any("1 NaN left out" in s for s in labels)
-    lat = aggregate([r for r in rows if r["policy"] == "latent"], "epoch", "final_distance_m",
+    lat = aggregate([r for r in rows if r["head"] == "latent"], "epoch", "final_dist_m",
                     n_resamples=10)
     line = next(ln for ln in ax.lines if "latent" in ln.get_label())
-    np.testing.assert_allclose(line.get_ydata(), [r["mean"] for r in lat])
-    demos = [{"policy": "latent", "num_demos": k, "final_distance_m": 1.0 / k} for k in (2, 5, 10)]
-    ax2 = plots.error_vs_num_demos(demos)  # no noise_scale column: dropped from the groups
+    np.testing.assert_allclose(line.get_ydata(), lat["mean"])
+    demos = [{"head": "latent", "num_demos": k, "final_dist_m": 1.0 / k} for k in (2, 5, 10)]
+    ax2 = plots.error_vs_num_demos(demos)  # no noise column: dropped from the groups
     np.testing.assert_allclose(ax2.lines[0].get_ydata(), [0.5, 0.2, 0.1])
 
 
@@ -296,13 +312,6 @@ def test_results_folder_from_env_and_repo_root(tmp_path, monkeypatch):
         results_folder()
 
 
-def test_table_text_and_html():
-    t = Table([{"a": 1, "b": 0.123456}, {"a": 22, "b": float("nan")}], name="t")
-    assert t.format().splitlines() == [" a       b", " 1  0.1235", "22     nan"]
-    assert "<th>b</th>" in t._repr_html_() and "0.1235" in t._repr_html_()
-    assert t.select("b").columns == ["b"]
-
-
 def test_nested_tables_are_not_counted_twice(tmp_path):
     ev = ResultsDir(tmp_path / "eval")
     rows = {h: [{"config": h, "final_dist_m": 0.1}] for h in ("latent", "direct")}
@@ -310,7 +319,7 @@ def test_nested_tables_are_not_counted_twice(tmp_path):
         ResultsDir(ev.path / f"{h}_noise1").write_table("episodes", r)
     ev.write_table("episodes", rows["latent"] + rows["direct"])  # the stage's concatenation
     res = load_results(tmp_path)
-    assert [r["run"] for r in res.table("episodes")] == ["eval", "eval"]
+    assert res.table("episodes")["run"].tolist() == ["eval", "eval"]
     assert len(res.table("episodes", nested="all")) == 4
     with pytest.raises(ValueError, match="nested='x'"):
         res.runs_with("episodes", nested="x")

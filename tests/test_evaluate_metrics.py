@@ -1,12 +1,15 @@
-"""Episode rows and bootstrap aggregates against a brute-force bootstrap and scipy."""
+"""Episode rows and bootstrap aggregates against a brute-force bootstrap, scipy and a bootstrap
+written in the test; the schema's round trip through the results writer and pandas."""
 
 import itertools
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 import scipy.stats
 
+from dexjax import schema as S
 from dexjax.evaluate.metrics import (
     aggregate,
     bootstrap_ci,
@@ -82,3 +85,72 @@ def test_reduction_ci():
     red, lo, hi = reduction_ci(ours, np.append(base, np.nan), resamples=4000)
     assert red == pytest.approx(100 * (1 - ours.mean() / base.mean()))
     assert lo < red < hi and 75 < lo and hi < 85
+
+
+def _bootstrap_mean_interval(x, resamples, seed, level=0.95):
+    """The percentile bootstrap of the mean, written out: resample indices from
+    default_rng(seed).integers(0, n, (resamples, n)), then the linear quantiles."""
+    x = np.asarray(x, float)
+    idx = np.random.default_rng(seed).integers(0, x.size, (resamples, x.size))
+    return tuple(np.quantile(x[idx].mean(axis=1), [(1 - level) / 2, 1 - (1 - level) / 2]))
+
+
+@pytest.fixture()
+def written(tmp_path):
+    """Episode rows of two heads (one NaN episode) written through the results writer."""
+    from dexjax.results import ResultsDir
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for head, scale in (("latent", 0.02), ("direct", 0.08)):
+        dist = rng.exponential(scale, 9)
+        nan = np.zeros(9, bool)
+        nan[4] = head == "direct"
+        rows += episode_rows({"final_dist": dist, "success": dist < 0.03, "lifted": dist < 0.1,
+                              "nan": nan}, head, seed=2, head=head, noise=1.0, backend="c")
+    path = ResultsDir(tmp_path).write_table(S.EPISODES_TABLE.name, rows)
+    return rows, path
+
+
+def test_schema_round_trip_through_the_writer_and_pandas(written):
+    """The writer's table read back with plain pandas: the schema's columns in its order, each
+    with the unit the schema gives it, values as written (NaN episode: empty distance)."""
+    rows, path = written
+    from dexjax.analysis.results import _EXACT_FLOATS
+
+    df = pd.read_csv(path, **_EXACT_FLOATS)  # floats exactly as written, on pandas 2 and 3
+    assert list(df.columns) == [*S.EPISODE_COLUMNS, S.HEAD, S.NOISE, S.BACKEND]
+    units = {c: S.EPISODES_TABLE.column(c).unit for c in df.columns}
+    assert units == {"config": "", "seed": "", "episode": "", "final_dist_m": "m",
+                     "success": "bool", "lifted": "bool", "nan": "bool", "head": "",
+                     "noise": "x sigma", "backend": ""}
+    np.testing.assert_array_equal(df["final_dist_m"], [r["final_dist_m"] for r in rows])
+    assert df["success"].dtype == bool and df["nan"].tolist() == [r["nan"] for r in rows]
+    assert df["final_dist_m"].isna().sum() == 1 and df["head"].tolist()[::9] == ["latent", "direct"]
+
+
+def test_aggregates_equal_numpy_and_a_bootstrap_written_here(written):
+    """aggregate (the studies' tables) and dexjax.analysis.aggregate (pandas, on the table read
+    back) against numpy means over the finite episodes and the bootstrap above, same seed."""
+    from dexjax.analysis import aggregate as frame_aggregate, load_results
+
+    rows, path = written
+    agg = {r["config"]: r for r in aggregate(rows, resamples=500, seed=6)}
+    ep = load_results(path.parent.parent).table(S.EPISODES_TABLE.name)
+    dist = frame_aggregate(ep, S.HEAD, S.FINAL_DIST, n_resamples=500, seed=6).set_index(S.HEAD)
+    succ = frame_aggregate(ep, S.HEAD, S.SUCCESS, n_resamples=500, seed=6).set_index(S.HEAD)
+    for head in ("latent", "direct"):
+        mine = [r for r in rows if r["head"] == head and not r["nan"]]
+        d = np.array([r["final_dist_m"] for r in mine])
+        s = np.array([r["success"] for r in mine], float)
+        want_d = (d.mean(), *_bootstrap_mean_interval(d, 500, 6))
+        want_s = (s.mean(), *_bootstrap_mean_interval(s, 500, 6))
+        a = agg[head]
+        np.testing.assert_allclose([a["final_dist_m"], a["final_dist_m_lo"], a["final_dist_m_hi"]],
+                                   want_d, rtol=1e-12)
+        np.testing.assert_allclose([a["success_rate"], a["success_rate_lo"],
+                                    a["success_rate_hi"]], want_s, rtol=1e-12)
+        np.testing.assert_allclose(dist.loc[head, ["mean", "ci_lo", "ci_hi"]], want_d, rtol=1e-12)
+        np.testing.assert_allclose(succ.loc[head, ["mean", "ci_lo", "ci_hi"]], want_s, rtol=1e-12)
+        assert a["nan_episodes"] == dist.loc[head, "n_nan"] == (head == "direct")
+        assert a["episodes"] == 9 and dist.loc[head, "n"] == len(mine)

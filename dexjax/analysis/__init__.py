@@ -1,33 +1,38 @@
-"""dexjax.analysis: open results folders, join tables with configs, summarise with bootstrap
-confidence intervals, and draw the studies' figures.
+"""dexjax.analysis: open results folders, read their tables as pandas DataFrames joined with
+configs, summarise with bootstrap confidence intervals, and draw the studies' figures.
 
+    from dexjax import schema as S
     from dexjax.analysis import load_results, aggregate
     res = load_results("results/quickstart")
-    episodes = res.table("episodes")                  # rows of every run's tables/episodes.csv
-    aggregate(episodes, ("policy", "noise_scale"), "final_distance_m")
+    episodes = res.table(S.EPISODES_TABLE.name)  # every run's tables/episodes.csv, one DataFrame
+    aggregate(episodes, (S.HEAD, S.NOISE), S.FINAL_DIST)
 
-Plotting lives in ``dexjax.analysis.plots`` (matplotlib, the ``plot`` extra); the VAE latent
-helpers in ``dexjax.analysis.latent``. Neither is imported here, so this package needs only numpy.
+Every table and column is named in ``dexjax.schema`` (with its unit). Plotting lives in
+``dexjax.analysis.plots`` (matplotlib); the VAE latent helpers in ``dexjax.analysis.latent``.
+Neither is imported here.
 """
 
 from dexjax.analysis.results import (
     Results,
     Run,
-    Table,
     flatten_config,
     load_results,
+    read_table,
+    require,
     results_folder,
 )
-from dexjax.analysis.stats import aggregate, bootstrap_ci, relative_reduction
+from dexjax.analysis.stats import aggregate
+from dexjax.evaluate.metrics import bootstrap_interval, relative_reduction
 
 __all__ = [
     "Results",
     "Run",
-    "Table",
     "aggregate",
-    "bootstrap_ci",
+    "bootstrap_interval",
     "flatten_config",
     "load_results",
+    "read_table",
     "relative_reduction",
+    "require",
     "results_folder",
 ]

@@ -1,8 +1,8 @@
 """The few figures dexjax's studies need, drawn from result tables (matplotlib, extra ``plot``).
 
-Every function takes rows (a ``Table`` or dict rows) or arrays, draws into ``ax`` when given (else a
-new figure) and returns the Axes (or the Figure, for multi-panel figures). matplotlib is imported
-on first use, so ``dexjax.analysis`` works without it.
+Every function takes rows (a pandas DataFrame or dict rows) or arrays, draws into ``ax`` when
+given (else a new figure) and returns the Axes (or the Figure, for multi-panel figures).
+matplotlib is imported on first use.
 
 Figures: ``heatmap`` (sweep over latent size D x chunk length N), ``error_curves`` and its two
 presets ``error_vs_epochs`` / ``error_vs_num_demos`` (mean with bootstrap CI bands, one line per
@@ -18,9 +18,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
-from dexjax.analysis.results import Table
+from dexjax import schema as S
+from dexjax.analysis.results import require, where
 from dexjax.analysis.stats import aggregate
+
+Rows = pd.DataFrame | Iterable[Mapping[str, Any]]
 
 
 def _plt():
@@ -30,8 +34,8 @@ def _plt():
     return plt
 
 
-def _table(rows: Table | Iterable[Mapping[str, Any]]) -> Table:
-    return rows if isinstance(rows, Table) else Table(rows)
+def _frame(rows: Rows) -> pd.DataFrame:
+    return rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(list(rows))
 
 
 def _axes(ax: Any = None, figsize: tuple[float, float] = (6.0, 4.0), projection: str | None = None):
@@ -51,10 +55,10 @@ def _label(keys: Sequence[str], values: Sequence[Any]) -> str:
 
 
 def heatmap(
-    rows: Table | Iterable[Mapping[str, Any]],
-    value: str = "val_joint_rad",
-    x: str = "chunk_len",
-    y: str = "latent_dim",
+    rows: Rows,
+    value: str = S.VAL_JOINT_RAD,
+    x: str = S.CHUNK_LEN,
+    y: str = S.LATENT_DIM,
     *,
     ax: Any = None,
     annotate: bool = True,
@@ -74,14 +78,14 @@ def heatmap(
     Returns:
       The Axes.
     """
-    agg = aggregate(_table(rows), (y, x), value, flag=flag, n_resamples=1)
+    agg = aggregate(_frame(rows), (y, x), value, flag=flag, n_resamples=1).to_dict("records")
     xs = sorted({r[x] for r in agg})
     ys = sorted({r[y] for r in agg})
     grid = np.full((len(ys), len(xs)), np.nan)
     nans = np.zeros((len(ys), len(xs)), dtype=int)
     for r in agg:
         i, j = ys.index(r[y]), xs.index(r[x])
-        grid[i, j], nans[i, j] = r["mean"], r["n_nan"]
+        grid[i, j], nans[i, j] = r[S.MEAN], r[S.N_NAN]
     ax = _axes(ax, figsize=(1.1 * len(xs) + 2.5, 0.8 * len(ys) + 1.8))
     masked = np.ma.masked_invalid(grid)
     im = ax.imshow(masked, cmap=cmap, origin="lower", aspect="auto")
@@ -109,10 +113,10 @@ def heatmap(
 
 
 def error_curves(
-    rows: Table | Iterable[Mapping[str, Any]],
+    rows: Rows,
     x: str,
-    value: str = "final_distance_m",
-    group: Sequence[str] = ("policy", "noise_scale"),
+    value: str = S.FINAL_DIST,
+    group: Sequence[str] = (S.HEAD, S.NOISE),
     *,
     ax: Any = None,
     flag: str | None = "nan",
@@ -125,8 +129,8 @@ def error_curves(
 ) -> Any:
     """Mean of ``value`` against ``x``, one line per ``group`` with its bootstrap CI band.
 
-    Group columns that the table lacks are dropped (so a table without ``noise_scale`` still
-    plots). NaN or flagged rows are left out and their count is added to the legend.
+    Group columns that the table lacks are dropped (so a table without ``noise`` still plots).
+    NaN or flagged rows are left out and their count is added to the legend.
 
     Args:
       band: for rows that are already aggregates (one row per group and x, e.g. a training
@@ -136,17 +140,18 @@ def error_curves(
     Returns:
       The Axes.
     """
-    table = _table(rows)
-    table.require(x, value)
+    table = _frame(rows)
+    require(table, x, value)
     group = tuple(g for g in group if g in table.columns)
     if band is not None:
-        table.require(*band)
-        agg = Table([{**{g: r[g] for g in (*group, x)}, "mean": _num(r[value]),
-                      "ci_lo": _num(r[band[0]]), "ci_hi": _num(r[band[1]]),
-                      "n_nan": int(not math.isfinite(_num(r[value])))} for r in table])
+        require(table, *band)
+        agg = [{**{g: r[g] for g in (*group, x)}, S.MEAN: _num(r[value]),
+                S.CI_LO: _num(r[band[0]]), S.CI_HI: _num(r[band[1]]),
+                S.N_NAN: int(not math.isfinite(_num(r[value])))}
+               for r in table.to_dict("records")]
     else:
         agg = aggregate(table, (*group, x), value, flag=flag, confidence=confidence,
-                        n_resamples=n_resamples, seed=seed)
+                        n_resamples=n_resamples, seed=seed).to_dict("records")
     ax = _axes(ax)
     lines: dict[tuple, list[dict]] = {}
     for r in agg:
@@ -154,10 +159,10 @@ def error_curves(
     for key, pts in lines.items():
         pts = sorted(pts, key=lambda r: r[x])
         xs = np.array([r[x] for r in pts], dtype=float)
-        mean = np.array([r["mean"] for r in pts])
-        lo = np.array([r["ci_lo"] for r in pts])
-        hi = np.array([r["ci_hi"] for r in pts])
-        n_nan = sum(r["n_nan"] for r in pts)
+        mean = np.array([r[S.MEAN] for r in pts])
+        lo = np.array([r[S.CI_LO] for r in pts])
+        hi = np.array([r[S.CI_HI] for r in pts])
+        n_nan = sum(r[S.N_NAN] for r in pts)
         label = _label(group, key) or value
         if n_nan:
             label += f" ({n_nan} NaN left out)"
@@ -175,41 +180,42 @@ def error_curves(
     return ax
 
 
-def error_vs_epochs(rows: Table | Iterable[Mapping[str, Any]], value: str = "final_distance_m",
-                    group: Sequence[str] = ("policy", "noise_scale"), **kwargs: Any) -> Any:
+def error_vs_epochs(rows: Rows, value: str = S.FINAL_DIST,
+                    group: Sequence[str] = (S.HEAD, S.NOISE), **kwargs: Any) -> Any:
     """``error_curves`` over the ``epoch`` column (latent vs direct, with and without noise)."""
-    return error_curves(rows, "epoch", value, group, **kwargs)
+    return error_curves(rows, S.EPOCH, value, group, **kwargs)
 
 
-def error_vs_num_demos(rows: Table | Iterable[Mapping[str, Any]], value: str = "final_distance_m",
-                       group: Sequence[str] = ("policy", "noise_scale"), **kwargs: Any) -> Any:
+def error_vs_num_demos(rows: Rows, value: str = S.FINAL_DIST,
+                       group: Sequence[str] = (S.HEAD, S.NOISE), **kwargs: Any) -> Any:
     """``error_curves`` over the ``num_demos`` column (the low-data regime)."""
-    return error_curves(rows, "num_demos", value, group, **kwargs)
+    return error_curves(rows, S.NUM_DEMOS, value, group, **kwargs)
 
 
 def training_curves(
-    rows: Table | Iterable[Mapping[str, Any]],
-    x: str = "step",
-    ys: Sequence[str] = ("loss", "recon", "kl"),
+    rows: Rows,
+    x: str = S.STEP,
+    ys: Sequence[str] = (S.LOSS, S.RECON, S.KL),
     *,
     ax: Any = None,
     logy: bool = True,
 ) -> Any:
     """Training metrics against ``x`` (step or epoch); columns of ``ys`` that are absent are
-    skipped, but at least one must be there.
+    skipped, but at least one must be there (KeyError naming them otherwise).
 
     Returns:
       The Axes.
     """
-    table = _table(rows)
-    table.require(x)
+    table = _frame(rows)
+    require(table, x)
     present = [c for c in ys if c in table.columns]
     if not present:
-        table.pick(*ys)  # raises, naming the columns
+        raise KeyError(f"{where(table)} has none of the columns {list(ys)}; it has "
+                       f"{list(table.columns)}")
     ax = _axes(ax)
-    xs = table.column(x)
+    xs = table[x].to_numpy(float)
     for c in present:
-        v = table.column(c)
+        v = table[c].to_numpy(float)
         if logy and np.any(v <= 0):
             logy = False
         ax.plot(xs, v, label=c)

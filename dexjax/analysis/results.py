@@ -9,25 +9,30 @@ concatenates one table over all runs that have it, each row joined with its run'
 A sub-run inherits the config keys of the runs above it; its own keys win; table columns win over
 config keys.
 
-Tables are plain Python (a list of dict rows) with a few helpers; no pandas is needed.
+Tables are pandas DataFrames whose columns are those of ``dexjax.schema`` (a table written with
+an old column name is read with it renamed, an unknown column raises ``SchemaError``).
 """
 
 from __future__ import annotations
 
 import csv
 import json
-import math
 import os
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import pandas as pd
 
-from dexjax.results import read_csv
+from dexjax import schema
 
 _NOT_RUN_DIRS = frozenset({"tables", "figures", "checkpoints"})
+_MISSING = ["", "nan", "NaN"]
+"""The cells read as missing (NaN): what dexjax.results.write_csv writes for None and NaN."""
+_EXACT_FLOATS = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+"""read_csv's floats exactly as written (repr): pandas 3 parses them so by default (and deprecates
+the argument); pandas 2's default parser may differ in the last bit."""
 
 
 def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -56,177 +61,47 @@ def _to_tuple(value: Any) -> Any:
     return tuple(_to_tuple(v) for v in value) if isinstance(value, list) else value
 
 
-class Table:
-    """Rows of one table (each a dict column -> value), with the files they came from.
+def where(table: pd.DataFrame) -> str:
+    """``table '<name>' (<files>)`` for messages: the name and files ``read_table`` recorded."""
+    name, sources = table.attrs.get("name", "table"), table.attrs.get("sources", ())
+    if not sources:
+        return f"table {name!r}"
+    more = f" (+{len(sources) - 3} more)" if len(sources) > 3 else ""
+    return f"table {name!r} ({', '.join(str(s) for s in sources[:3])}{more})"
 
-    Missing values (an empty CSV cell) are kept as ``""`` in ``rows`` and read as NaN by
-    ``column``.
+
+def require(table: pd.DataFrame, *columns: str) -> None:
+    """KeyError naming the missing columns, the table and its files, if any is absent."""
+    schema.require(list(table.columns), *columns, where=where(table))
+
+
+def read_table(path: str | os.PathLike, name: str | None = None) -> pd.DataFrame:
+    """One CSV table as a DataFrame, its columns under the schema's names.
+
+    Cells: ``True``/``False`` are bools, numbers numbers, an empty cell or ``nan`` is NaN (a
+    column with one becomes float, or object beside bools and strings); anything else a string.
+
+    Args:
+      path: ``tables/<name>.csv``.
+      name: the table's kind (default the file stem), for ``dexjax.schema.check_columns``: a
+        column under an old name is renamed (``dexjax.schema.RENAMES``); an unknown one raises.
+
+    Returns:
+      The DataFrame, with ``attrs["name"]`` and ``attrs["sources"]`` (for messages).
+
+    Raises:
+      dexjax.schema.SchemaError: a column the schema does not give this table, naming it.
     """
-
-    def __init__(self, rows: Iterable[Mapping[str, Any]], name: str = "table",
-                 sources: Sequence[Path] = ()):
-        self.rows: list[dict[str, Any]] = [dict(r) for r in rows]
-        self.name = name
-        self.sources = tuple(Path(s) for s in sources)
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def __iter__(self) -> Iterator[dict[str, Any]]:
-        return iter(self.rows)
-
-    def __getitem__(self, index: int) -> dict[str, Any]:
-        return self.rows[index]
-
-    def __repr__(self) -> str:
-        return f"Table({self.name!r}, {len(self.rows)} rows, columns={self.columns})"
-
-    def select(self, *columns: str) -> Table:
-        """The same rows with only ``columns`` (in that order)."""
-        self.require(*columns)
-        return Table([{c: r.get(c, "") for c in columns} for r in self.rows], name=self.name,
-                     sources=self.sources)
-
-    def format(self, max_rows: int = 20, digits: int = 4) -> str:
-        """The table as aligned text (first ``max_rows`` rows; floats to ``digits`` digits)."""
-        cols = self.columns
-        shown = [[_cell(r.get(c, ""), digits) for c in cols] for r in self.rows[:max_rows]]
-        widths = [max([len(c)] + [len(row[i]) for row in shown]) for i, c in enumerate(cols)]
-        lines = ["  ".join(c.rjust(w) for c, w in zip(cols, widths))]
-        lines += ["  ".join(v.rjust(w) for v, w in zip(row, widths)) for row in shown]
-        if len(self.rows) > max_rows:
-            lines.append(f"... {len(self.rows) - max_rows} more rows")
-        return "\n".join(lines)
-
-    def _repr_html_(self) -> str:
-        import html
-
-        cols, rows = self.columns, self.rows[:50]
-        head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(_cell(r.get(c, ''), 4))}</td>"
-                                        for c in cols) + "</tr>" for r in rows)
-        more = f"<p>... {len(self.rows) - 50} more rows</p>" if len(self.rows) > 50 else ""
-        return f"<p>{html.escape(self.name)}: {len(self.rows)} rows</p><table><tr>{head}</tr>" \
-               f"{body}</table>{more}"
-
-    @property
-    def columns(self) -> list[str]:
-        """Column names, in order of first appearance."""
-        cols: dict[str, None] = {}
-        for r in self.rows:
-            cols.update(dict.fromkeys(r))
-        return list(cols)
-
-    def _where_from(self) -> str:
-        if not self.sources:
-            return f"table {self.name!r}"
-        shown = ", ".join(str(s) for s in self.sources[:3])
-        more = f" (+{len(self.sources) - 3} more)" if len(self.sources) > 3 else ""
-        return f"table {self.name!r} ({shown}{more})"
-
-    def require(self, *columns: str) -> None:
-        """Raise KeyError naming the missing columns, the table and its files, if any is absent."""
-        missing = [c for c in columns if c not in self.columns]
-        if missing:
-            raise KeyError(
-                f"{self._where_from()} has no column(s) {missing}; it has {self.columns}"
-            )
-
-    def pick(self, *candidates: str) -> str:
-        """The first of ``candidates`` that is a column (for names that may shift).
-
-        Raises:
-          KeyError: none of them is a column; the message names them and the table's columns.
-        """
-        cols = self.columns
-        for c in candidates:
-            if c in cols:
-                return c
-        raise KeyError(f"{self._where_from()} has none of the columns {list(candidates)}; "
-                       f"it has {cols}")
-
-    def has(self, *columns: str) -> bool:
-        """Whether every one of ``columns`` is a column."""
-        cols = self.columns
-        return all(c in cols for c in columns)
-
-    def column(self, name: str, dtype: Any = float) -> np.ndarray:
-        """One column as an array [rows]. With ``dtype=float``, booleans become 0/1 and missing
-        cells NaN; a non-numeric cell raises ValueError naming it. ``dtype=object`` keeps values.
-        """
-        self.require(name)
-        values = [r.get(name, "") for r in self.rows]
-        if dtype is object:
-            return np.array(values, dtype=object)
-        if dtype is float:
-            out = np.empty(len(values), dtype=np.float64)
-            for i, v in enumerate(values):
-                out[i] = _as_float(v, name, i, self)
-            return out
-        return np.asarray(values, dtype=dtype)
-
-    def unique(self, name: str) -> list[Any]:
-        """The distinct values of a column, in order of first appearance."""
-        self.require(name)
-        return list(dict.fromkeys(r.get(name) for r in self.rows))
-
-    def where(self, predicate: Callable[[dict], bool] | None = None, **equals: Any) -> Table:
-        """The rows where every ``column=value`` holds (and ``predicate(row)``, if given)."""
-        if equals:
-            self.require(*equals)
-        rows = [r for r in self.rows
-                if all(_same(r.get(k), v) for k, v in equals.items())
-                and (predicate is None or predicate(r))]
-        return Table(rows, name=self.name, sources=self.sources)
-
-    def to_numpy(self, columns: Sequence[str] | None = None) -> np.ndarray:
-        """A numpy structured array [rows]: bool, int64 or float64 columns where every value fits
-        (missing cells -> NaN, making the column float), else unicode strings."""
-        columns = list(columns) if columns is not None else self.columns
-        self.require(*columns)
-        arrays = [_column_array([r.get(c, "") for r in self.rows]) for c in columns]
-        dtype = [(c, a.dtype) for c, a in zip(columns, arrays)]
-        out = np.empty(len(self.rows), dtype=dtype)
-        for c, a in zip(columns, arrays):
-            out[c] = a
-        return out
-
-
-def _cell(v: Any, digits: int) -> str:
-    if isinstance(v, float):
-        return f"{v:.{digits}g}"
-    return str(v)
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
-    return a == b
-
-
-def _as_float(v: Any, name: str, i: int, table: Table) -> float:
-    if v is None or v == "":
-        return math.nan
-    if isinstance(v, (bool, int, float, np.number, np.bool_)):
-        return float(v)
+    path = Path(path)
+    name = path.stem if name is None else name
     try:
-        return float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{table._where_from()}: column {name!r} row {i} holds {v!r}, "
-                         "expected a number, a bool or an empty cell") from None
-
-
-def _column_array(values: list[Any]) -> np.ndarray:
-    present = [v for v in values if v is not None and v != ""]
-    if present and all(isinstance(v, (bool, np.bool_)) for v in present) and len(present) == len(
-            values):
-        return np.asarray(values, dtype=bool)
-    if present and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-                       for v in present) and len(present) == len(values):
-        return np.asarray(values, dtype=np.int64)
-    if all(isinstance(v, (bool, int, float, np.number, np.bool_)) for v in present):
-        return np.asarray([math.nan if v is None or v == "" else float(v) for v in values])
-    return np.asarray(["" if v is None else str(v) for v in values])
+        table = pd.read_csv(path, keep_default_na=False, na_values=_MISSING, **_EXACT_FLOATS)
+    except pd.errors.EmptyDataError:  # no rows and no header: a table written from no rows
+        table = pd.DataFrame()
+    renames = schema.check_columns(name, table.columns, where=str(path))
+    table = table.rename(columns=renames)
+    table.attrs.update(name=name, sources=(path,))
+    return table
 
 
 @dataclass(frozen=True)
@@ -255,8 +130,8 @@ class Run:
     def has_table(self, name: str) -> bool:
         return (self.path / "tables" / f"{name}.csv").is_file()
 
-    def table(self, name: str) -> Table:
-        """The rows of ``tables/<name>.csv`` as written (no config joined).
+    def table(self, name: str) -> pd.DataFrame:
+        """``tables/<name>.csv`` as written (no config joined; ``read_table``).
 
         Raises:
           FileNotFoundError: naming the file and the tables this run does have.
@@ -265,19 +140,7 @@ class Run:
         if not path.is_file():
             raise FileNotFoundError(f"run {self.name!r} ({self.path}) has no table {name!r} "
                                     f"(expected {path}); its tables: {self.table_names}")
-        return Table(read_csv(path), name=name, sources=[path])
-
-    def pick_table(self, *names: str) -> Table:
-        """The first of the tables ``names`` this run has (for names that shift).
-
-        Raises:
-          FileNotFoundError: it has none of them; the message lists the tables it has.
-        """
-        for name in names:
-            if self.has_table(name):
-                return self.table(name)
-        raise FileNotFoundError(f"run {self.name!r} ({self.path}) has none of the tables "
-                                f"{list(names)}; its tables: {self.table_names}")
+        return read_table(path, name)
 
     @property
     def figures(self) -> dict[str, Path]:
@@ -357,8 +220,8 @@ class Results:
             raise ValueError(f"nested={nested!r}: expected 'outer' or 'all'")
         found = []
         for r in self.runs:
-            if r.has_table(table) and set(columns) <= set(_csv_header(r.path / "tables" /
-                                                                     f"{table}.csv")):
+            if r.has_table(table) and set(columns) <= set(_header(r.path / "tables" /
+                                                                 f"{table}.csv", table)):
                 found.append(r)
         if nested == "outer":
             paths = [r.path.resolve() for r in found]
@@ -368,8 +231,10 @@ class Results:
         return found
 
     def table(self, name: str, runs: Sequence[str | Run] | None = None, columns: Sequence[str] = (),
-              join_config: bool = True, nested: str = "outer") -> Table:
-        """One table over every run that has it (or over ``runs``), rows joined with configs.
+              join_config: bool = True, nested: str = "outer") -> pd.DataFrame:
+        """One table over every run that has it (or over ``runs``), rows joined with configs:
+        the runs' tables (``read_table``) one after the other, then ``run`` and each config key
+        the table lacks as constant columns; a column a run's table lacks is NaN in its rows.
 
         Args:
           name: the table, e.g. ``"episodes"`` for ``tables/episodes.csv``.
@@ -394,22 +259,32 @@ class Results:
             raise FileNotFoundError(
                 f"no run under {[str(r) for r in self.roots]} has a table {name!r}{need} "
                 f"(tables/{name}.csv); tables there are: {self.table_names}")
-        rows, sources = [], []
-        for r in chosen:
-            t = r.table(name)
-            sources.extend(t.sources)
-            for row in t.rows:
-                if join_config:
-                    extra = {k: v for k, v in r.flat_config.items() if k not in row}
-                    row = {**row, "run": row.get("run", r.name), **extra}
-                rows.append(row)
-        return Table(rows, name=name, sources=sources)
+        frames = [_joined(r, r.table(name)) if join_config else r.table(name) for r in chosen]
+        table = pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
+        table.attrs.update(name=name, sources=tuple(p for f in frames
+                                                    for p in f.attrs["sources"]))
+        return table
 
 
-def _csv_header(path: Path) -> list[str]:
+def _joined(run: Run, table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with ``run`` (the run's name, unless the table has that column) and each of the
+    run's flattened config keys the table lacks, as constant columns (table columns win)."""
+    add = {} if schema.RUN in table.columns else {schema.RUN: run.name}
+    add.update({k: v for k, v in run.flat_config.items()
+                if k not in table.columns and k not in add})
+    const = pd.DataFrame({k: [v] * len(table) for k, v in add.items()}, index=table.index)
+    out = pd.concat([table, const], axis=1)
+    out.attrs.update(table.attrs)
+    return out
+
+
+def _header(path: Path, name: str) -> list[str]:
+    """A table's columns from its first line, under the schema's names (``read_table``)."""
     with open(path, newline="") as fh:
         first = fh.readline().strip()
-    return next(csv.reader([first])) if first else []
+    header = next(csv.reader([first])) if first else []
+    renames = schema.check_columns(name, header, where=str(path))
+    return [renames.get(c, c) for c in header]
 
 
 def _is_run_dir(path: Path) -> bool:

@@ -5,9 +5,10 @@ An evaluation run may keep a few episodes as ``<run>/rollouts/<label>.npz``, eac
   actions  [T, 25]  the executed actions, with cube_pos [3] m (the cube's start) and optionally
                     start [25] (the start action) and seed: replayed open loop in C MuJoCo
                     (``dexjax.sim.cenv.CEnv``), which reproduces a C-MuJoCo episode exactly,
-plus optional scalars: fps (default 30), policy, noise_scale, seed, episode, success,
-final_distance_m. Demonstrations (``dexjax.data.containers.Demo`` files of a demos run) are
-replayed the same way when no episode was kept.
+plus optional scalars, the keys ``dexjax.schema.ROLLOUT_META``: fps (default 30), policy (the
+evaluation's config), noise_scale, seed, episode, success, final_distance_m. Demonstrations
+(``dexjax.data.containers.Demo`` files of a demos run) are replayed the same way when no episode
+was kept.
 
 Rendering goes through ``dexjax.hand.render.render_rgb`` when the hand package provides it, else
 through ``mujoco.Renderer`` on the task scene.
@@ -23,9 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.analysis.results import Results, Run
-
-_META = ("policy", "noise_scale", "seed", "episode", "success", "final_distance_m", "fps")
 
 
 @dataclass
@@ -71,8 +71,8 @@ def load_rollout(path: str | Path) -> Rollout:
     path = Path(path)
     with np.load(path, allow_pickle=False) as z:
         data = {k: z[k] for k in z.files}
-    meta = {k: _scalar(data[k]) for k in _META if k in data}
-    fps = float(meta.pop("fps", 30.0))
+    meta = {k: _scalar(data[k]) for k in S.ROLLOUT_META if k in data}
+    fps = float(meta.pop(S.FPS, 30.0))
     if "qpos" in data:
         qpos = np.asarray(data["qpos"], float)
         if qpos.ndim != 2 or len(qpos) == 0:
@@ -120,8 +120,8 @@ def pick_success_failure(rollouts: Sequence[Rollout]) -> dict[str, Rollout]:
     ``"success: <label>"`` / ``"failure: <label>"``; either is absent when there is none."""
     picked = {}
     for want, name in ((True, "success"), (False, "failure")):
-        hit = next((r for r in rollouts if "success" in r.meta and bool(r.meta["success"]) == want),
-                   None)
+        hit = next((r for r in rollouts
+                    if S.SUCCESS in r.meta and bool(r.meta[S.SUCCESS]) == want), None)
         if hit is not None:
             picked[f"{name}: {hit.label}"] = hit
     return picked
@@ -140,7 +140,7 @@ def demo_rollouts(run: Run) -> list[Rollout]:
     for r in index.get("demos", []):
         demo = load(run.path / r["file"], expect=Demo)
         actions = np.asarray(demo.actions, float)
-        meta = {"success": bool(r.get("success", r.get("passed", False))),
+        meta = {S.SUCCESS: bool(r.get("success", r.get("passed", False))),
                 "passed": bool(r.get("passed", False))}
         out.append(Rollout(f"demo {r.get('name', Path(r['file']).stem)}", actions=actions,
                            cube_pos=np.asarray(demo.object_pose[0, :3], float),
@@ -179,7 +179,7 @@ def rollout_qpos(rollout: Rollout, steps: Sequence[int], env_cfg: Any = None) ->
 
     env_cfg = env_cfg if env_cfg is not None else rollout.env_cfg
     env = CEnv(env_cfg if env_cfg is not None else EnvConfig())
-    env.reset(int(rollout.meta.get("seed", 0) or 0), cube_pos=rollout.cube_pos,
+    env.reset(int(rollout.meta.get(S.SEED, 0) or 0), cube_pos=rollout.cube_pos,
               start=rollout.start)
     wanted, out = set(steps.tolist()), {}
     for i, a in enumerate(rollout.actions[: steps.max() + 1]):

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.results import atomic_path
 
 INSTALL_VIDEO = "pip install 'dexjax[video]' (imageio-ffmpeg)"
@@ -159,7 +160,8 @@ def episode_caption(label: str, outcome: dict[str, Any], head: str | None = None
                     noise: float | None = None) -> str:
     """One line: ``"<label> | head <head> | noise <noise> | success, 12 mm from the goal"``.
 
-    outcome: ``success`` (bool) and optionally ``final_distance_m`` (m), ``passed`` (a demo's
+    outcome: ``success`` (bool) and optionally ``final_distance_m`` (m, the kept episode's
+    ``dexjax.schema.ROLLOUT_FINAL_DIST``), ``passed`` (a demo's
     validation, False adds "failed validation")."""
     parts = [label]
     if head is not None:
@@ -168,8 +170,8 @@ def episode_caption(label: str, outcome: dict[str, Any], head: str | None = None
         parts.append(f"noise {noise:g}")
     if outcome.get("passed") is False:
         parts.append("failed validation")
-    result = "success" if outcome.get("success") else "failure"
-    dist = outcome.get("final_distance_m")
+    result = "success" if outcome.get(S.SUCCESS) else "failure"
+    dist = outcome.get(S.ROLLOUT_FINAL_DIST)
     if dist is not None and math.isfinite(float(dist)):
         result += f", {1000 * float(dist):.0f} mm from the goal"
     parts.append(result)
@@ -270,8 +272,8 @@ def pick_mixed(outcomes: Sequence[bool], k: int) -> list[int]:
 def rollout_caption(rollout) -> str:
     """The caption of a dexjax.analysis.rollouts.Rollout from its meta: label, head (the
     policy's config name), noise and outcome (``episode_caption``)."""
-    noise = rollout.meta.get("noise_scale")
-    return episode_caption(rollout.label, rollout.meta, head=rollout.meta.get("policy"),
+    noise = rollout.meta.get(S.ROLLOUT_NOISE)
+    return episode_caption(rollout.label, rollout.meta, head=rollout.meta.get(S.ROLLOUT_POLICY),
                            noise=None if noise is None else float(noise))
 
 
@@ -303,7 +305,7 @@ def evaluation_rollouts(run_dir: str | Path, config: str, env_cfg: Any = None) -
     found = []
     for p in Path(run_dir, "rollouts").glob(f"{config}_ep*.npz"):
         r = load_rollout(p)
-        r.label, r.env_cfg = f"{config} episode {r.meta.get('episode', p.stem)}", env_cfg
+        r.label, r.env_cfg = f"{config} episode {r.meta.get(S.EPISODE, p.stem)}", env_cfg
         found.append(r)
-    return sorted(found, key=lambda r: int(r.meta.get("episode", 0)))
+    return sorted(found, key=lambda r: int(r.meta.get(S.EPISODE, 0)))
 

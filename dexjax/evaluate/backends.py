@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import rollout, rollout_python
 from dexjax.models.policy import predict_chunk
@@ -234,9 +235,9 @@ def save_rollout(path: Path, actions: np.ndarray, cube_pos: np.ndarray, start: n
     atomically (dexjax.results.atomic_open)."""
     with atomic_open(path, "wb") as fh:
         np.savez(fh, actions=np.asarray(actions, np.float32), cube_pos=cube_pos, start=start,
-                 seed=seed, success=bool(metrics["success"]),
-                 final_distance_m=float(metrics["final_dist"]), policy=policy,
-                 noise_scale=noise, episode=episode, fps=30.0)
+                 **{S.SEED: seed, S.SUCCESS: bool(metrics["success"]),
+                    S.ROLLOUT_FINAL_DIST: float(metrics["final_dist"]), S.ROLLOUT_POLICY: policy,
+                    S.ROLLOUT_NOISE: noise, S.EPISODE: episode, S.FPS: 30.0})
     return path
 
 
@@ -244,11 +245,13 @@ def evaluate_policy(
     policy, env_cfg, eval_cfg: EvalConfig, config: str = "policy", rollout_dir=None,
     progress_desc: str = "", **extra
 ) -> list[dict]:
-    """Dispatch on eval_cfg.backend; rows carry noise, backend and real_robot columns."""
+    """Dispatch on eval_cfg.backend; rows carry noise, backend, real_robot and head columns
+    (the head: the policy's, unless ``extra`` gives one)."""
     extra = {
-        "noise": eval_cfg.noise,
-        "backend": eval_cfg.backend,
-        "real_robot": eval_cfg.real_robot,
+        S.NOISE: eval_cfg.noise,
+        S.BACKEND: eval_cfg.backend,
+        S.REAL_ROBOT: eval_cfg.real_robot,
+        S.HEAD: policy.cfg.policy.head,
         **extra,
     }
     if eval_cfg.backend == "mjx":
@@ -278,7 +281,7 @@ def run_evaluation(
     rows = evaluate_policy(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir,
                            progress_desc=f"evaluate {config} (noise {eval_cfg.noise:g})", **extra)
     seconds = time.perf_counter() - t0
-    agg = aggregate(rows, by=("config", "noise", "backend", "real_robot"))
+    agg = aggregate(rows, by=(S.CONFIG, S.HEAD, S.NOISE, S.BACKEND, S.REAL_ROBOT))
     if out_dir is not None:
         from dexjax.configs import to_dict
         from dexjax.results import ResultsDir
@@ -288,8 +291,8 @@ def run_evaluation(
             {"eval": to_dict(eval_cfg), "env": to_dict(env_cfg), "policy": to_dict(policy.cfg)},
             study="evaluate",
         )
-        rd.write_table("episodes", rows)
-        rd.write_table("aggregate", agg)
+        rd.write_table(S.EPISODES_TABLE.name, rows)
+        rd.write_table(S.AGGREGATE_TABLE.name, agg)
         rd.write_summary(
             {
                 "seconds": seconds,
@@ -329,7 +332,8 @@ class EpochEvaluator:
         rows_path: where the rows live between runs (None: memory only).
         extra: constant columns of every row (e.g. head="latent", demos=15).
 
-    Returns (per call): {"<name>/final_dist_m", "<name>/success_rate", "<name>/nan_episodes"}.
+    Returns (per call): {"<name>/<column>"} for the columns of
+    dexjax.schema.POLICY_EVALS_TABLE.per_condition (final_dist_m, success_rate, nan_episodes).
     """
 
     def __init__(self, env_cfg, conditions: dict, rows_path: Path | None = None, **extra):
@@ -343,13 +347,13 @@ class EpochEvaluator:
 
     def evaluated_epochs(self) -> set[int]:
         """Epochs whose rows are complete for every condition."""
-        done = [{r["epoch"] for r in self.rows if r["config"] == name} for name in self.conditions]
+        done = [{r[S.EPOCH] for r in self.rows if r[S.CONFIG] == name} for name in self.conditions]
         return set.intersection(*done) if done else set()
 
     def __call__(self, policy, epoch: int) -> dict:
         out = {}
         for name, ev in self.conditions.items():
-            extra = {"epoch": epoch, "noise": ev.noise, "backend": ev.backend, **self.extra}
+            extra = {S.EPOCH: epoch, S.NOISE: ev.noise, S.BACKEND: ev.backend, **self.extra}
             if ev.backend == "mjx":
                 rows = evaluate_mjx(policy, self.env_cfg, ev, name,
                                     episodes_fn=cached_mjx_episodes(policy, self.env_cfg, ev),
@@ -378,11 +382,10 @@ class EpochEvaluator:
                     **extra,
                 )
             self.rows = [r for r in self.rows
-                         if not (r["config"] == name and r["epoch"] == epoch)] + rows
+                         if not (r[S.CONFIG] == name and r[S.EPOCH] == epoch)] + rows
             agg = aggregate(rows, resamples=1000)[0]
-            out[f"{name}/final_dist_m"] = agg["final_dist_m"]
-            out[f"{name}/success_rate"] = agg["success_rate"]
-            out[f"{name}/nan_episodes"] = agg["nan_episodes"]
+            for col in S.POLICY_EVALS_TABLE.per_condition:
+                out[S.condition_column(name, col)] = agg[col]
         if self.rows_path is not None:
             write_rows(self.rows_path, self.rows)
         return out
