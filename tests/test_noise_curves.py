@@ -111,11 +111,11 @@ def test_bad_components_and_scales_are_named():
         study.NoiseCurvesConfig(scales=(1.0, 2.0))
 
 
-def test_component_cenv_noises_only_its_component():
+def test_cenv_noise_mask_noises_only_its_component():
     noisy, quiet = CEnv(dataclasses.replace(ENV, noise_scale=1.0)), CEnv(
         dataclasses.replace(ENV, noise_scale=0.0))
-    masked = C.ComponentCEnv(dataclasses.replace(ENV, noise_scale=1.0),
-                             noise.component_scale(1.0, "pos"))
+    masked = CEnv(dataclasses.replace(ENV, noise_scale=1.0),
+                  noise_mask=noise.component_scale(1.0, "pos"))
     for env in (noisy, quiet, masked):
         env.reset(7)
     (rn, on), (rq, oq), (rm, om) = noisy.observe(), quiet.observe(), masked.observe()
@@ -188,7 +188,7 @@ def test_c_levels_equal_per_level_evaluations(anchor_policy):
         (c, s, "c") for c, s in levels}
     plan = jax.jit(make_plan_fn(policy))
     for k, (comp, s) in enumerate(levels):
-        env = C.ComponentCEnv(ENV, noise.component_scale(1.0, comp))
+        env = CEnv(ENV, noise_mask=noise.component_scale(1.0, comp))
         per = evaluate_c(policy, ENV, dataclasses.replace(ev, noise=s), C.level_name((comp, s)),
                          env=env, plan_fn=plan, component=comp, noise=s, backend="c",
                          real_robot=False, head="direct")

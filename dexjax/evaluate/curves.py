@@ -121,32 +121,16 @@ def evaluate_levels_mjx(policy, env_cfg, eval_cfg: EvalConfig,
     return rows
 
 
-class ComponentCEnv(CEnv):
-    """A CEnv whose observation noise reaches only some components: the noise factors are
-    ``cfg.noise_scale * mask`` (mask [3] in dexjax.sim.noise.COMPONENTS order, 1 = noisy), from
-    the same per-step draws as CEnv's."""
-
-    def __init__(self, cfg, mask=(1.0, 1.0, 1.0)):
-        super().__init__(cfg)
-        self.mask = np.asarray(mask, float)
-
-    def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        """Noisy measurements (robot_state [25], object_pose [7]), noise on the masked
-        components only."""
-        robot, obj = self.measure()
-        return noise.apply_noise(np, robot, obj, self._eps, self.cfg.noise_scale * self.mask)
-
-
 def evaluate_levels_c(policy, env_cfg, eval_cfg: EvalConfig,
                       levels: Sequence[tuple[str, float]], progress_desc: str = "",
                       **extra) -> list[dict]:
     """The levels one after the other on C MuJoCo (one environment, one jitted plan); the same
     rows as ``evaluate_levels_mjx``. ``progress_desc``: progress per episode, per level."""
-    env = ComponentCEnv(env_cfg)
+    env = CEnv(env_cfg)
     plan = jax.jit(make_plan_fn(policy))
     rows = []
     for component, scale in levels:
-        env.mask = noise.component_scale(1.0, component)
+        env.noise_mask = noise.component_scale(1.0, component)
         ev = dataclasses.replace(eval_cfg, noise=scale, keep_rollouts=0)
         desc = progress_desc and f"{progress_desc} {component} x{scale:g}"
         rows += evaluate_c(policy, env_cfg, ev, level_name((component, scale)), env=env,

@@ -12,6 +12,8 @@ Same scene, same action and measurement definitions (dexjax.sim.task), same nois
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import mujoco
 import numpy as np
 
@@ -56,10 +58,17 @@ class CEnv:
     Args:
         cfg: the task config.
         mj_model: a C model of the scene (default: dexjax.hand.model.load_scene_mjmodel()).
+        noise_mask: [3] factors on ``cfg.noise_scale`` per noise component (dexjax.sim.noise.
+            COMPONENTS order: joint angles, positions, orientations; 1 = as configured, 0 = no
+            noise on that component), e.g. ``noise.component_scale(1.0, "pos")``; public and
+            settable between episodes (``self.noise_mask``). The per-step draws do not depend
+            on it.
     """
 
-    def __init__(self, cfg: EnvConfig = EnvConfig(), mj_model: mujoco.MjModel | None = None):
+    def __init__(self, cfg: EnvConfig = EnvConfig(), mj_model: mujoco.MjModel | None = None,
+                 noise_mask: Sequence[float] = (1.0, 1.0, 1.0)):
         self.cfg = cfg
+        self.noise_mask = np.asarray(noise_mask, float)
         self.model = load_task_mjmodel(cfg) if mj_model is None else configure_mjmodel(
             mj_model, cfg)
         self.data = mujoco.MjData(self.model)
@@ -150,10 +159,11 @@ class CEnv:
         return robot, q[ids.cube_qadr:ids.cube_qadr + 7].copy()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        """Noisy measurements (robot_state [25], object_pose [7]) at scale cfg.noise_scale; the
-        draw is fixed for a step and new every step."""
+        """Noisy measurements (robot_state [25], object_pose [7]) at scale cfg.noise_scale times
+        ``noise_mask`` per component; the draw is fixed for a step and new every step."""
         robot, obj = self.measure()
-        return noise.apply_noise(np, robot, obj, self._eps, self.cfg.noise_scale)
+        scale = self.cfg.noise_scale * self.noise_mask
+        return noise.apply_noise(np, robot, obj, self._eps, scale)
 
     def metrics(self) -> dict[str, float | bool]:
         """final_dist (m, cube to goal), lifted, success and nan of the episode so far."""
