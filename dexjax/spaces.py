@@ -299,6 +299,40 @@ def perturb_wrist(pose: jnp.ndarray, eps: jnp.ndarray, pos_sigma_m: float,
     return make_action(pose[..., HAND], pos, rot)
 
 
+OFFSET_DIM = 6
+"""Size of an anchor offset: a wrist move (3) and a rotation vector (3), each in its unit."""
+
+OFFSET_UNITS: tuple[float, float] = (0.01, math.radians(3.0))
+"""(m, rad) per unit of an anchor offset (``offset_chunk``): a network output of order one is a
+move of about a centimetre and a turn of a few degrees, the size of the drift a plan corrects."""
+
+
+def offset_chunk(chunk: jnp.ndarray, offset: jnp.ndarray,
+                 units: tuple[float, float] = OFFSET_UNITS) -> jnp.ndarray:
+    """A chunk in the anchor frame whose own anchor is moved rigidly by ``offset``.
+
+    A decoded chunk starts at its anchor, as every prior chunk does. When the sensed anchor has
+    drifted from where the motion should be (the hand lags its commands, a plan ratchets an
+    error on), the chunk must start elsewhere: the chunk is taken relative to the offset pose O
+    (position ``units[0] * offset[..., :3]``, rotation ``exp(units[1] * offset[..., 3:6])``, in
+    the anchor's frame), i.e. wrist (p, R) -> (p_O + R_O p, R_O R); the hand joints unchanged.
+
+    Args:
+        chunk: [..., N, 25] relative to its anchor (dexjax.spaces.to_anchor_frame).
+        offset: [..., 6] the offset in ``units``; zeros leave the chunk unchanged.
+
+    Returns:
+        [..., N, 25] the chunk relative to the original anchor.
+    """
+    check_action_shape(chunk, "chunk")
+    if offset.shape[-1] != OFFSET_DIM:
+        raise ValueError(f"offset: expected [..., {OFFSET_DIM}], got {offset.shape}")
+    identity = make_action(jnp.zeros(offset.shape[:-1] + (NUM_HAND_JOINTS,), chunk.dtype),
+                           jnp.zeros(offset.shape[:-1] + (3,), chunk.dtype),
+                           jnp.broadcast_to(jnp.eye(3, dtype=chunk.dtype), offset.shape[:-1] + (3, 3)))
+    return from_anchor_frame(chunk, perturb_wrist(identity, offset, *units))
+
+
 STATE_SOURCES: tuple[str, ...] = ("sensed", "estimate")
 """What a plan starts from. "sensed": the sensed robot states as they come (the paper);
 "estimate": ``estimate_states`` of the sensed states and the commanded actions."""

@@ -193,3 +193,21 @@ def test_plan_states_names_a_bad_source():
     x = jnp.zeros((10, 25))
     with pytest.raises(ValueError, match="state_source is 'noisy'"):
         spaces.plan_states(x, x, "noisy")
+
+
+def test_offset_chunk_starts_the_chunk_from_the_offset_pose():
+    """Against scipy: the wrist (p, R) becomes (p_O + R_O p, R_O R) with p_O = 1 cm x offset[:3]
+    and R_O = exp(3 deg x offset[3:6]); joints untouched; a zero offset changes nothing."""
+    rng = np.random.default_rng(5)
+    chunks = np.stack([random_chunk(rng, 6) for _ in range(3)])
+    offset = rng.standard_normal((3, 6)).astype(np.float32)
+    out = np.asarray(spaces.offset_chunk(jnp.asarray(chunks), jnp.asarray(offset)))
+    unit_m, unit_rad = spaces.OFFSET_UNITS
+    for i in range(3):
+        r_o = Rotation.from_rotvec(unit_rad * offset[i, 3:6]).as_matrix()
+        want = rigid(chunks[i], r_o, unit_m * offset[i, :3])
+        np.testing.assert_allclose(out[i], want, atol=3e-6)
+    zero = spaces.offset_chunk(jnp.asarray(chunks), jnp.zeros((3, 6)))
+    np.testing.assert_allclose(np.asarray(zero), chunks, atol=2e-6)
+    with pytest.raises(ValueError, match="offset"):
+        spaces.offset_chunk(jnp.asarray(chunks), jnp.zeros((3, 5)))

@@ -122,3 +122,24 @@ def test_batched_python_rollout_equals_one_env_at_a_time():
     for i in range(3):
         for key in ("actions", "states", "plans"):
             np.testing.assert_allclose(batch[key][i], one[i][key], atol=1e-9)
+
+
+def test_best_z_with_the_anchor_offset_recovers_a_chunk_started_off_its_anchor():
+    """A chunk decoded from a known z and then started 1-2 cm and a few degrees off its anchor
+    (dexjax.spaces.offset_chunk, independently of the search): the search over z and the offset
+    brings the wrist back within a fraction of a millimetre; the search over z alone cannot."""
+    from dexjax.spaces import offset_chunk
+
+    vae = tiny_vae()
+    z_true = jax.random.normal(jax.random.PRNGKey(2), (16, CFG.latent_dim))
+    offset = jax.random.normal(jax.random.PRNGKey(4), (16, 6))
+    chunks = offset_chunk(decode_fn(vae.params, CFG)(z_true) * vae.std + vae.mean, offset)
+    z, _ = cover.best_latents(vae, chunks, steps=800, lr=0.05, anchor_offset=True)
+    assert z.shape == (16, CFG.latent_dim + 6)
+    err = cover.chunk_errors(chunks, cover.decode_chunks(vae, z))
+    z_only, _ = cover.best_latents(vae, chunks, steps=800, lr=0.05)
+    err_z = cover.chunk_errors(chunks, cover.decode_chunks(vae, z_only))
+    assert np.median(err["wrist_mm"]) < 0.5
+    assert np.median(err_z["wrist_mm"]) > 5 * np.median(err["wrist_mm"])
+    with pytest.raises(ValueError, match="expected"):
+        cover.decode_chunks(vae, jnp.zeros((2, CFG.latent_dim + 1)))

@@ -282,3 +282,34 @@ def test_vae_mismatch():
         tp.fit(cfg, data, data_norm, VAE, None, log=None)
     with pytest.raises(ValueError, match="latent head needs a VAE"):
         tp.fit(cfg, data, data_norm, None, None, log=None)
+
+
+def test_latent_head_with_the_anchor_offset(setup):
+    """PolicyConfig.anchor_offset: the latent head predicts z and 6 more numbers; a zero offset
+    decodes as the plain decoder does, a pure move shifts every decoded wrist position by
+    exactly 1 cm per unit (physical units) and leaves joints and rotations; it needs the anchor
+    frame."""
+    _, vparams, norm, data = setup
+    pc = dataclasses.replace(POLICY, anchor_offset=True)
+    params = tp.init_state(tp.PolicyTrainConfig(policy=pc), jax.random.PRNGKey(0)).params
+    batch = tp.gather_batch(data, pc, jnp.arange(4))
+    pred, _ = ACTPolicy(pc).apply({"params": params}, batch.states, batch.object_pose,
+                                  batch.state_pad)
+    assert pred.shape == (4, VAE.latent_dim + 6)
+    decode = tp.make_decoder(VAE, vparams, pc, norm)
+    z = jax.random.normal(jax.random.PRNGKey(1), (4, VAE.latent_dim))
+    plain = np.asarray(decode_fn(vparams, VAE)(z))
+    zero = np.asarray(decode(jnp.concatenate([z, jnp.zeros((4, 6))], -1)))
+    np.testing.assert_allclose(zero, plain, atol=1e-5)
+    move = jnp.concatenate([z, jnp.tile(jnp.array([1.0, -2.0, 0.5, 0, 0, 0]), (4, 1))], -1)
+    moved = np.asarray(norm.actions_back(decode(move)))
+    base = np.asarray(norm.actions_back(jnp.asarray(plain)))
+    np.testing.assert_allclose(moved[..., 16:19] - base[..., 16:19],
+                               np.broadcast_to([0.01, -0.02, 0.005], base[..., 16:19].shape),
+                               atol=1e-5)
+    np.testing.assert_allclose(moved[..., :16], base[..., :16], atol=1e-5)
+    np.testing.assert_allclose(moved[..., 19:], base[..., 19:], atol=1e-5)
+    with pytest.raises(ValueError, match="anchor_offset"):
+        dataclasses.replace(POLICY, anchor_offset=True, chunk_frame="absolute")
+    with pytest.raises(ValueError, match="Normalizer"):
+        tp.make_decoder(VAE, vparams, pc, None)

@@ -7,6 +7,8 @@ that ceiling before any policy is trained (``dexjax vae cover``, and the quickst
    targets are: on robot_state[k], the state sensed before action k), the latent that the decoder
    turns into the chunk best: a batched Adam descent on z through the frozen decoder, from the
    encoder's mean, on the tolerance-weighted loss of training (dexjax.spaces.loss_weights).
+   With PolicyConfig.anchor_offset the search also finds the offset of the chunk's start from
+   its anchor (dexjax.spaces.offset_chunk), as such a latent policy predicts it.
 2. Floor: the best-z chunk's error in physical units, per chunk (joints mean |error| rad, wrist
    Euclidean mm, wrist rotation deg, each averaged over the chunk's frames), median and p95 over
    chunks. The encoder's own reconstruction (z = mean) is reported beside it.
@@ -36,7 +38,8 @@ import optax
 from dexjax.evaluate.rollout import rollout_python_batch
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import decode_fn, encode_fn
-from dexjax.spaces import Tolerances, chunk_in_frame, chunk_to_world, loss_weights
+from dexjax.spaces import (OFFSET_DIM, Tolerances, chunk_in_frame, chunk_to_world, loss_weights,
+                           offset_chunk)
 from dexjax.train.metrics import action_errors
 from dexjax.train.policy import window_indices
 
@@ -73,7 +76,8 @@ class CoverConfig:
 
 
 def best_latents(vae, chunks: jax.Array, steps: int = 300, lr: float = 0.05,
-                 tolerances: Tolerances | None = Tolerances()) -> tuple[jax.Array, jax.Array]:
+                 tolerances: Tolerances | None = Tolerances(),
+                 anchor_offset: bool = False) -> tuple[jax.Array, jax.Array]:
     """The latent whose decoding best matches each chunk, by batched Adam through the frozen
     decoder (every chunk's z is independent; the loss is their sum).
 
@@ -82,19 +86,35 @@ def best_latents(vae, chunks: jax.Array, steps: int = 300, lr: float = 0.05,
         chunks: [C, N, A] physical units, in the VAE's chunk_frame.
         steps, lr: Adam on z, started at the encoder's mean.
         tolerances: per-group weights of the squared error (None = plain normalised MSE).
+        anchor_offset: search the anchor offset too (dexjax.spaces.offset_chunk, started at
+            zero), as a latent policy with PolicyConfig.anchor_offset predicts it.
 
     Returns:
-        (z [C, D] best latents, z0 [C, D] the encoder's means).
+        (z [C, D] best latents ([C, D + 6] with the offset after z), z0 the same at the start:
+        the encoder's means).
     """
     x = (jnp.asarray(chunks, jnp.float32) - vae.mean) / vae.std
-    return _search(vae.params, vae.cfg, x, loss_weights(vae.std, tolerances), steps, lr)
+    return _search(vae.params, vae.cfg, vae.mean, vae.std, x, loss_weights(vae.std, tolerances),
+                   steps, lr, anchor_offset)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "steps", "lr"))
-def _search(params, cfg, x, weights, steps: int, lr: float):
-    """Adam on z from the encoder's mean: x [C, N, A] normalised -> (z, z0) [C, D]."""
-    z0 = encode_fn(params, cfg)(x)[0]
+def _decoder(params, cfg, mean, std, anchor_offset: bool):
+    """z [C, D] (or [C, D + 6] with the anchor offset) -> normalised chunks [C, N, A]; mean,
+    std [A]: the VAE's chunk statistics (the offset acts in physical units)."""
     dec = decode_fn(params, cfg)
+    if not anchor_offset:
+        return dec
+    d = cfg.latent_dim
+    return lambda p: (offset_chunk(dec(p[:, :d]) * std + mean, p[:, d:]) - mean) / std
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "steps", "lr", "anchor_offset"))
+def _search(params, cfg, mean, std, x, weights, steps: int, lr: float, anchor_offset: bool):
+    """Adam on z from the encoder's mean: x [C, N, A] normalised -> (z, z0)."""
+    z0 = encode_fn(params, cfg)(x)[0]
+    if anchor_offset:
+        z0 = jnp.concatenate([z0, jnp.zeros((z0.shape[0], OFFSET_DIM), z0.dtype)], axis=-1)
+    dec = _decoder(params, cfg, mean, std, anchor_offset)
     loss = lambda z: jnp.sum(jnp.mean(weights * (dec(z) - x) ** 2, axis=(1, 2)))
     opt = optax.adam(lr)
 
@@ -108,8 +128,14 @@ def _search(params, cfg, x, weights, steps: int, lr: float):
 
 
 def decode_chunks(vae, z: jax.Array) -> jax.Array:
-    """z [C, D] -> decoded chunks [C, N, A] in physical units (in the VAE's chunk_frame)."""
-    return decode_fn(vae.params, vae.cfg)(z) * vae.std + vae.mean
+    """z [C, D] (or [C, D + 6]: z, then the anchor offset) -> decoded chunks [C, N, A] in
+    physical units (in the VAE's chunk_frame)."""
+    d = vae.cfg.latent_dim
+    if z.shape[-1] not in (d, d + OFFSET_DIM):
+        raise ValueError(f"z has shape {z.shape}; expected [C, {d}] or [C, {d + OFFSET_DIM}] "
+                         "(with the anchor offset)")
+    dec = _decoder(vae.params, vae.cfg, vae.mean, vae.std, z.shape[-1] != d)
+    return dec(z) * vae.std + vae.mean
 
 
 def chunk_errors(truth: jax.Array, decoded: jax.Array) -> dict[str, np.ndarray]:
@@ -175,7 +201,7 @@ def replay_decoded(vae, cfg: CoverConfig, envs: Sequence, demos: Sequence) -> li
         anchors = jnp.asarray(buffers[:, pc.anchor_index], jnp.float32)
         world = jnp.asarray(np.stack([world_windows(pc, d, t) for d in demos]))
         z, _ = best_latents(vae, chunk_in_frame(world, anchors, pc.chunk_frame), cfg.steps,
-                            cfg.lr, cfg.tolerances)
+                            cfg.lr, cfg.tolerances, pc.anchor_offset)
         return np.asarray(chunk_to_world(decode_chunks(vae, z), anchors, pc.chunk_frame))
 
     rollout_python_batch(pc, plan, list(envs), steps)
@@ -215,7 +241,8 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
         raise ValueError("vae_cover: no demos given (none passed validation?)")
 
     def search(chunks):
-        zs = [best_latents(vae, chunks[i:i + cfg.batch], cfg.steps, cfg.lr, cfg.tolerances)
+        zs = [best_latents(vae, chunks[i:i + cfg.batch], cfg.steps, cfg.lr, cfg.tolerances,
+                           pc.anchor_offset)
               for i in range(0, len(chunks), cfg.batch)]
         return jnp.concatenate([z for z, _ in zs]), jnp.concatenate([z0 for _, z0 in zs])
 
@@ -239,7 +266,7 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
         "coverage": cov,
         "settings": {"chunks": int(len(chunks)), "steps": cfg.steps, "lr": cfg.lr,
                      "chunk_frame": pc.chunk_frame, "past_len": pc.past_len, "shift": pc.shift,
-                     "execute": pc.execute},
+                     "execute": pc.execute, "anchor_offset": pc.anchor_offset},
     }
 
 

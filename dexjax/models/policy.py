@@ -9,7 +9,8 @@ VAE, A = 25 action dims, E = d_model.
     learned queries [Q, E] -> decoder (self-attention, cross-attention to the encoder) -> head
 
 Two heads (``PolicyConfig.head``):
-    "latent": one query -> z [B, D]; the frozen VAE decoder turns z into tau [B, N, A] (the paper).
+    "latent": one query -> z [B, D]; the frozen VAE decoder turns z into tau [B, N, A] (the paper);
+        with ``anchor_offset`` also where the chunk starts from its anchor (6 numbers).
     "direct": N queries -> tau [B, N, A] directly (the baseline of the paper).
 
 Everything is in normalised units (per-dimension mean/std of the VAE's prior data for states and
@@ -37,7 +38,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dexjax.spaces import ACTION_DIM, OBJECT_FEATURE_DIM, STATE_SOURCES, check_chunk_frame
+from dexjax.spaces import (ACTION_DIM, OBJECT_FEATURE_DIM, OFFSET_DIM, STATE_SOURCES,
+                           check_chunk_frame)
 
 HEADS = ("latent", "direct")
 
@@ -74,6 +76,11 @@ class PolicyConfig:
             "sensed" states (the paper) or the "estimate" from the sensed states and the
             commanded actions (dexjax.spaces.estimate_states: much less noisy); the anchor and
             the inputs come from it, in training and at execution alike.
+        anchor_offset: the latent head also predicts where its decoded chunk starts relative
+            to the anchor (dexjax.spaces.offset_chunk: 6 numbers, a wrist move and turn), so a
+            plan can lead the hand back from a drifted or lagging sensed pose: every prior chunk,
+            hence every decoded one, starts at its own anchor. Needs chunk_frame "anchor"; the
+            direct head predicts its whole chunk in the anchor frame and so ignores it.
     """
 
     head: str = "latent"
@@ -95,9 +102,13 @@ class PolicyConfig:
     object_dim: int = OBJECT_FEATURE_DIM
     chunk_frame: str = "anchor"
     state_source: str = "estimate"
+    anchor_offset: bool = False
 
     def __post_init__(self):
         check_chunk_frame(self.chunk_frame, "PolicyConfig.chunk_frame")
+        if self.anchor_offset and self.chunk_frame != "anchor":
+            raise ValueError(f"PolicyConfig.anchor_offset with chunk_frame {self.chunk_frame!r}: "
+                             "an offset of the anchor needs chunk_frame 'anchor'")
         if self.state_source not in STATE_SOURCES:
             raise ValueError(f"PolicyConfig.state_source is {self.state_source!r}; expected one "
                              f"of {STATE_SOURCES}")
@@ -178,6 +189,11 @@ class PolicyConfig:
     @property
     def num_queries(self) -> int:
         return 1 if self.head == "latent" else self.chunk_len
+
+    @property
+    def latent_output_dim(self) -> int:
+        """Width of the latent head's prediction: z [D], then the anchor offset [6] if on."""
+        return self.latent_dim + (OFFSET_DIM if self.anchor_offset else 0)
 
 
 def execute_slice(cfg: PolicyConfig) -> slice:
@@ -288,7 +304,8 @@ class ACTPolicy(nn.Module):
                 'dropout' and 'style' rngs).
 
         Returns:
-            (pred, kl): pred is z [B, D] (latent head) or tau [B, N, A] (direct head); kl [B] is
+            (pred, kl): pred is z [B, D] (latent head; [B, D + 6] with the anchor offset after
+            z) or tau [B, N, A] (direct head); kl [B] is
             the style latent's KL to N(0, I) in nats (zeros when the style latent is off or not
             in training).
         """
@@ -337,7 +354,7 @@ class ACTPolicy(nn.Module):
             q = DecoderLayer(c, name=f"decoder_{i}")(q, memory, dec_mask, train)
         q = nn.LayerNorm(name="decoder_norm")(q)
         if c.head == "latent":
-            return nn.Dense(c.latent_dim, name="latent_head")(q[:, 0]), kl
+            return nn.Dense(c.latent_output_dim, name="latent_head")(q[:, 0]), kl
         return nn.Dense(c.action_dim, name="action_head")(q), kl
 
 

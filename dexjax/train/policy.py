@@ -54,7 +54,7 @@ from dexjax.configs import from_dict, to_dict
 from dexjax.sim import noise
 from dexjax.models.policy import ACTPolicy, PolicyConfig, chunk_from_prediction, init_policy
 from dexjax.spaces import (ACTION_DIM, Tolerances, chunk_in_frame, loss_weights, object_features,
-                           plan_states)
+                           offset_chunk, plan_states)
 
 STD_FLOOR = 1e-2
 Decoder = Callable[[jax.Array], jax.Array]
@@ -446,16 +446,32 @@ class TrainedPolicy:
 
     @property
     def decode(self) -> Decoder | None:
-        return make_decoder(self.vae_config, self.decoder_params)
+        return make_decoder(self.vae_config, self.decoder_params, self.cfg.policy, self.norm)
 
 
-def make_decoder(vae_cfg, vae_params) -> Decoder | None:
-    """The frozen VAE decoder z [B, D] -> tau [B, N, A] (normalised); None without a VAE."""
+def make_decoder(vae_cfg, vae_params, cfg: PolicyConfig | None = None,
+                 norm: Normalizer | None = None) -> Decoder | None:
+    """The latent head's prediction -> its chunk tau [B, N, A] (normalised), through the frozen
+    VAE decoder; None without a VAE.
+
+    Without ``cfg.anchor_offset`` the prediction is z [B, D] and tau the decoded z. With it, the
+    prediction is [B, D + 6]: z, then the anchor offset (dexjax.spaces.offset_chunk), applied in
+    physical units (``norm``'s chunk statistics), so tau is decode(z) started from the offset."""
     if vae_cfg is None:
         return None
     from dexjax.models.vae import decode_fn
 
-    return decode_fn(jax.lax.stop_gradient(vae_params), vae_cfg)
+    decode_z = decode_fn(jax.lax.stop_gradient(vae_params), vae_cfg)
+    if cfg is None or not cfg.anchor_offset:
+        return decode_z
+    if norm is None:
+        raise ValueError("make_decoder: the anchor offset needs the Normalizer (norm=None given)")
+
+    def decode(pred: jax.Array) -> jax.Array:
+        z, offset = pred[..., : cfg.latent_dim], pred[..., cfg.latent_dim:]
+        return norm.chunks(offset_chunk(norm.actions_back(decode_z(z)), offset))
+
+    return decode
 
 
 def _checkpointer(directory: str | Path):
@@ -580,7 +596,7 @@ def fit(
     _check_vae_matches(cfg.policy, vae_cfg)
     if cfg.policy.head == "direct":
         vae_cfg, vae_params = None, None
-    decode = make_decoder(vae_cfg, vae_params)
+    decode = make_decoder(vae_cfg, vae_params, cfg.policy, norm)
     epoch = jax.jit(make_epoch(cfg, decode))
     k_init, k_run = jax.random.split(jax.random.PRNGKey(cfg.seed))
     state = init_state(cfg, k_init)
