@@ -29,6 +29,12 @@ import numpy as np
 
 from dexjax.spaces import ACTION_DIM, FINGERS, HAND_JOINTS, quat_to_rot6d
 
+SOLVERS = {"CG": mujoco.mjtSolver.mjSOL_CG, "Newton": mujoco.mjtSolver.mjSOL_NEWTON}
+"""EnvConfig.solver's names -> MuJoCo's solver enum (PGS is not in MJX)."""
+
+MJX_CAPS = ("max_geom_pairs", "max_contact_points")
+"""The scene's custom numerics that cap MJX's collision work (EnvConfig fields of the same name)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -50,6 +56,12 @@ class EnvConfig:
         lift_height: m, rise of the cube above its start that counts as lifted.
         iterations: constraint solver iterations (None: the scene's value).
         ls_iterations: solver line-search iterations (None: the scene's value).
+        solver: constraint solver, "Newton" or "CG" (None: the scene's).
+        max_geom_pairs: MJX only: at most this many geom pairs per collision function, the
+            nearest first (None: the scene's custom numeric ``max_geom_pairs``); C MuJoCo
+            ignores it.
+        max_contact_points: MJX only: at most this many contacts per condim (None: the scene's
+            custom numeric ``max_contact_points``); C MuJoCo ignores it.
     """
 
     ctrl_dt: float = 1.0 / 30.0
@@ -63,6 +75,9 @@ class EnvConfig:
     lift_height: float = 0.03
     iterations: int | None = None
     ls_iterations: int | None = None
+    solver: str | None = None
+    max_geom_pairs: int | None = None
+    max_contact_points: int | None = None
 
     def __post_init__(self):
         def positive(name, integer=False):
@@ -80,9 +95,12 @@ class EnvConfig:
         positive("episode_len", integer=True)
         positive("success_threshold")
         positive("lift_height")
-        for name in ("iterations", "ls_iterations"):
+        for name in ("iterations", "ls_iterations", "max_geom_pairs", "max_contact_points"):
             if getattr(self, name) is not None:
                 positive(name, integer=True)
+        if self.solver is not None and self.solver not in SOLVERS:
+            raise ValueError(f"EnvConfig.solver is {self.solver!r}; expected one of "
+                             f"{tuple(SOLVERS)} or None (the scene's)")
         if not (isinstance(self.noise_scale, (int, float)) and self.noise_scale >= 0
                 and math.isfinite(self.noise_scale)):
             raise ValueError(f"EnvConfig.noise_scale is {self.noise_scale!r}; expected >= 0")
@@ -187,13 +205,23 @@ def task_ids(m) -> TaskIds:
 
 
 def configure_mjmodel(mm: mujoco.MjModel, cfg: EnvConfig) -> mujoco.MjModel:
-    """A copy of a C model with cfg's physics settings (timestep, solver iterations)."""
+    """A copy of a C model with cfg's physics settings (timestep, solver and its iterations, the
+    MJX contact caps, which mjx.put_model reads from the model's custom numerics)."""
     out = copy.deepcopy(mm)
     out.opt.timestep = cfg.timestep
     if cfg.iterations is not None:
         out.opt.iterations = cfg.iterations
     if cfg.ls_iterations is not None:
         out.opt.ls_iterations = cfg.ls_iterations
+    if cfg.solver is not None:
+        out.opt.solver = SOLVERS[cfg.solver]
+    for name in MJX_CAPS:
+        if getattr(cfg, name) is not None:
+            i = mujoco.mj_name2id(out, mujoco.mjtObj.mjOBJ_NUMERIC, name)
+            if i < 0:
+                raise ValueError(f"EnvConfig.{name} is {getattr(cfg, name)} but the scene has no "
+                                 f"custom numeric {name!r} to set; expected a scene with one")
+            out.numeric_data[out.numeric_adr[i]] = getattr(cfg, name)
     return out
 
 
