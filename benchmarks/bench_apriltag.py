@@ -8,6 +8,9 @@ the median / p90 pose errors of the moving tags against ground truth, binned by 
         [--apriltag-frames 10] [--threads 0] [--repeats 3]
 
 CPU only (OpenCV); the numbers depend on the load of the machine: the load average is printed.
+Ends with one JSON line (benchmarks/common.py): ours = frames/s of the default configuration
+(dexjax.acquisition.apriltag.DetectorConfig()), each other configuration a baseline ("none" is
+OpenCV's out-of-the-box ArucoDetector: no corner refinement), accuracy per configuration.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import time
 
 import cv2
 import numpy as np
+from common import print_result
 
 from dexjax.acquisition import apriltag as at
 from dexjax.acquisition import kalman as kf
@@ -39,8 +43,9 @@ METHODS = {
 }
 
 
-def run_method(name, dcfg, frames, truth, layout, intr, n_frames, repeats):
-    """Time ``repeats`` passes over the frames (the fastest counts: the machine is shared)."""
+def run_method(name, dcfg, frames, truth, layout, intr, n_frames, repeats) -> dict:
+    """Time ``repeats`` passes over the frames (the fastest counts: the machine is shared);
+    print one line and return fps, the pose errors (mm, deg) and the missed detections."""
     det = at.Detector(dcfg)
     ids = (layout.wrist_id, layout.object_id)
     t_det = np.inf
@@ -76,6 +81,9 @@ def run_method(name, dcfg, frames, truth, layout, intr, n_frames, repeats):
           f"p90 {1e3 * np.percentile(et, 90):5.2f} mm {np.median(er):5.3f} deg | near/far median "
           f"{1e3 * np.median(et[near]):5.2f}/{1e3 * np.median(et[~near]):5.2f} mm | missed {missed}"
           f" | n={n_frames}")
+    return {"fps": fps, "median_mm": 1e3 * np.median(et), "p90_mm": 1e3 * np.percentile(et, 90),
+            "median_deg": np.median(er), "near_median_mm": 1e3 * np.median(et[near]),
+            "far_median_mm": 1e3 * np.median(et[~near]), "missed": missed, "frames": n_frames}
 
 
 def main(argv=None):
@@ -101,15 +109,28 @@ def main(argv=None):
         with tempfile.TemporaryDirectory() as d:
             frames = list(at.read_video(sy.write_video(os.path.join(d, "v.avi"), frames, cfg.fps)))
     intr = cfg.intrinsics()
-    print(f"device: CPU {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"OpenCV {cv2.__version__} ({cv2.getNumThreads()} threads), load average "
-          f"{os.getloadavg()[0]:.1f}")
+    device = (f"CPU {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+              f"OpenCV {cv2.__version__} ({cv2.getNumThreads()} threads)")
+    print(f"device: {device}, load average {os.getloadavg()[0]:.1f}")
     print(f"frames: {args.frames} synthetic {cfg.width}x{cfg.height}, noise {args.noise}, blur "
           f"{args.blur}, mjpg {args.mjpg}; 2 moving 5 cm tags at 0.3-0.8 m + 4 table tags")
+    res = {}
     for name, dcfg in METHODS.items():
         n = min(args.apriltag_frames, args.frames) if dcfg.refine == "apriltag" else args.frames
-        run_method(name, dcfg, frames, truth, layout, intr, n,
-                   1 if dcfg.refine == "apriltag" else args.repeats)
+        res[name] = run_method(name, dcfg, frames, truth, layout, intr, n,
+                               1 if dcfg.refine == "apriltag" else args.repeats)
+    ours = next(iter(METHODS))
+    print_result(
+        "apriltag",
+        res[ours]["fps"],
+        {name: r["fps"] for name, r in res.items() if name != ours},
+        accuracy={name: {k: v for k, v in r.items() if k != "fps"} for name, r in res.items()},
+        settings={"unit": "frames/s (detection + pose + causal filter)", "ours": ours,
+                  "frames": args.frames, "size": f"{cfg.width}x{cfg.height}",
+                  "noise": args.noise, "blur": args.blur, "mjpg": args.mjpg,
+                  "repeats": args.repeats, "load_average": os.getloadavg()[0]},
+        device=device,
+    )
 
 
 if __name__ == "__main__":
