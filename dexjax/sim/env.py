@@ -143,7 +143,7 @@ def reset(m: mjx.Model, cfg: EnvConfig, key: jax.Array, cube_pos: jax.Array | No
     goal = (jnp.asarray(cfg.goal_pos, jnp.float32) if cfg.goal_pos is not None
             else d.site_xpos[ids.goal_site])
     return EnvState(data=d, t=jnp.int32(0), key=key, goal=goal, cube_start=cube_pose[:3],
-                    max_lift=jnp.float32(0.0), nan=jnp.bool_(False),
+                    max_lift=jnp.zeros((), d.qpos.dtype), nan=jnp.bool_(False),
                     noise_scale=jnp.float32(cfg.noise_scale), ids=ids)
 
 
