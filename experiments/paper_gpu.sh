@@ -2,7 +2,7 @@
 # The paper-scale studies (noise robustness over 1,200 epochs; error vs number of demos at 500
 # epochs) on one GPU, staged into calls that each end within BUDGET_S seconds.
 #
-# Usage: [SCALE=paper] [NOISE_ARGS=...] [DEMOS_ARGS=...] \
+# Usage: [SCALE=paper] [NOISE_ARGS=...] [DEMOS_ARGS=...] [NOISE_WORKERS=...] \
 #        bash experiments/paper_gpu.sh RESULTS_DIR [BUDGET_S] [WORKERS] [PACK_TAR]
 #
 # NOISE_ARGS / DEMOS_ARGS: more flags for experiments/noise_robustness.py / num_demos.py (e.g. the
@@ -39,13 +39,13 @@ echo "prepare rc=$? $(date -u +%T)"; tail -5 "$res/logs/prepare.log"
 
 if [ -f "$res/pipeline/vae_cover.json" ]; then
   echo "== $workers workers $(date -u +%T)"
-  half=$(( workers / 2 > 0 ? workers / 2 : 1 ))
+  half=${NOISE_WORKERS:-$(( workers / 2 > 0 ? workers / 2 : 1 ))}
   for i in $(seq 0 $(( half - 1 ))); do
     timeout "$(left)" python3 experiments/noise_robustness.py "${common[@]}" --out "$res/noise" \
       ${NOISE_ARGS:-} --shard "$i/$half" >> "$res/logs/noise_w$i.log" 2>&1 &
   done
-  rest=$(( workers - half > 0 ? workers - half : 1 ))
-  for i in $(seq 0 $(( rest - 1 ))); do
+  rest=$(( workers - half > 0 ? workers - half : 0 ))
+  for i in $(seq 0 $(( rest - 1 ))); do  # none when NOISE_WORKERS takes them all
     timeout "$(left)" python3 experiments/num_demos.py "${common[@]}" --out "$res/num_demos" \
       ${DEMOS_ARGS:-} --shard "$i/$rest" >> "$res/logs/num_demos_w$i.log" 2>&1 &
   done
