@@ -4,7 +4,8 @@
     python notebooks/build_notebooks.py --check  # exit 1 if a notebook differs from this script
 
 The notebooks are thin: they open a results folder ($DEXJAX_RESULTS, default results/quickstart),
-read its tables through dexjax.analysis and draw the figures; they train nothing.
+read its tables through dexjax.analysis (pandas DataFrames, columns named by dexjax.schema) and draw
+the figures; they train nothing.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ def setup(std: str = "", np_: bool = False, display: str = "display",
     lines = [std + "\n"] if std else []
     lines += ["import matplotlib.pyplot as plt"] + (["import numpy as np"] if np_ else [])
     lines += [f"from IPython.display import {display}", "",
+              "from dexjax import schema as S",
               f"from dexjax.analysis import {analysis}", "",
               "res = load_results(results_folder())  # $DEXJAX_RESULTS, default results/quickstart",
               "print(res.roots)", 'print("runs:", res.names)']
@@ -55,31 +57,26 @@ the human targets over the robot's keypoints.
 
 Results folder: `$DEXJAX_RESULTS` (default `results/quickstart`). {PAPER}"""),
     code(setup("import os", np_=True, display="Image, display",
-               analysis="aggregate, load_results, plots, results_folder")),
+               analysis="aggregate, load_results, plots, require, results_folder")),
     md("## Residuals per finger\nMean fingertip residual (mm) with 95% bootstrap CIs over frames; "
        "frames where the IK went NaN are counted in `n_nan` and never averaged in."),
     code("""\
-from dexjax.analysis import Table
-
 run = res.run("retarget") if res.has_run("retarget") else None
-frames = run.table("real_sequence") if run is not None else None
+frames = run.table(S.REAL_SEQUENCE_TABLE.name) if run is not None else None
 if frames is None:
     print("no retarget run here: `dexjax quickstart --out <folder>` makes one (it retargets the "
           "real sequence shipped with dexjax)")
 else:
-    residual = frames.pick("residual_m", "fingertip_residual_m", "residual")
-    frames.require("frame", "finger")
-    summary = aggregate(frames, "finger", residual)
-    rows = [{"finger": r["finger"], "n": r["n"], "n_nan": r["n_nan"], "mean_mm": 1e3 * r["mean"],
-             "ci_lo_mm": 1e3 * r["ci_lo"], "ci_hi_mm": 1e3 * r["ci_hi"]} for r in summary]
-    if frames.has("converged"):
-        conv = {r["finger"]: r["mean"] for r in aggregate(frames, "finger", "converged")}
-        for r in rows:
-            r["converged"] = conv[r["finger"]]
-    display(Table(rows, name="fingertip residual per finger"))"""),
+    require(frames, S.FRAME, S.FINGER, S.RESIDUAL_M, S.CONVERGED)
+    summary = aggregate(frames, S.FINGER, S.RESIDUAL_M).set_index(S.FINGER)
+    mm = [S.MEAN, S.CI_LO, S.CI_HI]
+    summary[mm] *= 1e3  # m -> mm
+    summary = summary.rename(columns={c: f"{c} (mm)" for c in mm}).drop(columns=S.STD)
+    summary[S.CONVERGED] = aggregate(frames, S.FINGER, S.CONVERGED).set_index(S.FINGER)[S.MEAN]
+    display(summary)"""),
     code("""\
 if frames is not None:
-    ax = plots.error_curves(frames, "frame", residual, group=("finger",), marker=None,
+    ax = plots.error_curves(frames, S.FRAME, S.RESIDUAL_M, group=(S.FINGER,), marker=None,
                             logy=True)
     ax.set_title("fingertip residual over the real sequence")
     plt.show()
@@ -131,23 +128,23 @@ Results folder: `$DEXJAX_RESULTS` (default `results/quickstart`). {PAPER} The sw
 quickstart's prior: `python experiments/vae_sweep.py --prior results/quickstart/prior
 --out results/vae_sweep` (paper grid: the defaults, on a GPU), opened with
 `DEXJAX_RESULTS=results/quickstart:results/vae_sweep`."""),
-    code(setup(np_=True, analysis="aggregate, load_results, plots, results_folder")),
+    code(setup(np_=True, analysis="aggregate, load_results, plots, require, results_folder")),
     md("## Sweep over latent size D and chunk length N"),
     code("""\
-if "sweep" in res.table_names:
-    sweep = res.table("sweep")  # every run with tables/sweep.csv
-    sweep.require("latent_dim", "chunk_len")
-    metrics = [c for c in ("val_joint_rad", "val_wrist_mm") if sweep.has(c)] or [
-        sweep.pick("val_joint_rad", "val_loss", "val_recon")]
+if S.SWEEP_TABLE.name in res.table_names:
+    sweep = res.table(S.SWEEP_TABLE.name)  # every run with tables/sweep.csv
+    metrics = [S.VAL_JOINT_RAD, S.VAL_WRIST_MM]
+    require(sweep, S.LATENT_DIM, S.CHUNK_LEN, *metrics)
     fig, axes = plt.subplots(1, len(metrics), figsize=(6 * len(metrics), 4), squeeze=False)
     for ax, m in zip(axes[0], metrics):
-        plots.heatmap(sweep, m, x="chunk_len", y="latent_dim", ax=ax)
+        plots.heatmap(sweep, m, x=S.CHUNK_LEN, y=S.LATENT_DIM, ax=ax)
     fig.tight_layout()
     plt.show()
-    cells = aggregate(sweep, ("latent_dim", "chunk_len"), metrics[0])
-    best = min((r for r in cells if r["n"]), key=lambda r: r["mean"])
-    print(f"lowest {metrics[0]}: D={best['latent_dim']}, N={best['chunk_len']}, "
-          f"{best['mean']:.4g} [{best['ci_lo']:.4g}, {best['ci_hi']:.4g}] over {best['n']} seeds")
+    cells = aggregate(sweep, (S.LATENT_DIM, S.CHUNK_LEN), metrics[0])
+    best = cells.loc[cells[S.MEAN].idxmin()]  # the first lowest mean (cells with n = 0: NaN)
+    print(f"lowest {metrics[0]} ({metrics[0].unit}): D={best[S.LATENT_DIM]}, "
+          f"N={best[S.CHUNK_LEN]}, {best[S.MEAN]:.4g} [{best[S.CI_LO]:.4g}, {best[S.CI_HI]:.4g}] "
+          f"over {best[S.N]} seeds")
     display(cells)
 else:
     print("no sweep table here (the quickstart trains one VAE): run `python "
@@ -156,15 +153,13 @@ else:
     md("## Training of the `vae` sub-run"),
     code("""\
 vae = res.run("vae")
-train = vae.pick_table("train_metrics", "metrics")
-x = train.pick("step", "epoch")
-ax = plots.training_curves(train.where(lambda r: r.get("loss", "") != ""), x=x,
-                           ys=("loss", "recon", "kl", "train_loss"))
+train = vae.table(S.VAE_METRICS_TABLE.name)
+ax = plots.training_curves(train[train[S.LOSS].notna()], x=S.STEP, ys=(S.LOSS, S.RECON, S.KL))
 ax.set_title("VAE training")
 plt.show()
-val = [c for c in train.columns if c.startswith("val")]
+val = [c for c in S.VALIDATION if c in train.columns]  # on evaluation steps only
 if val:
-    display(train.where(lambda r: r.get(val[0], "") != "").select(x, *val))
+    display(train.loc[train[val[0]].notna(), [S.STEP, *val]])
 print("summary:", vae.summary)"""),
     md("## The latent space\nSliding windows (stride 1) of the first validation sequence of the "
        "prior, encoded with the trained encoder (`dexjax.analysis.latent`), on the first two "
@@ -210,28 +205,30 @@ Results folder: `$DEXJAX_RESULTS` (default `results/quickstart`). {PAPER} The st
 `python experiments/noise_robustness.py --out results/noise_robustness` and
 `python experiments/num_demos.py --out results/num_demos`, opened with
 `DEXJAX_RESULTS=results/quickstart:results/noise_robustness:results/num_demos`."""),
-    code(setup(analysis="aggregate, load_results, plots, relative_reduction, results_folder")),
-    md("## Final evaluation (`eval` sub-run)"),
+    code(setup("import pandas as pd",
+               analysis="aggregate, load_results, plots, relative_reduction, require, "
+                        "results_folder")),
+    md("## Final evaluation (`eval` sub-run)\nOne row per episode; its columns and units as "
+       "`dexjax.schema` names them:"),
     code("""\
-ep = res.run("eval").table("episodes")
-dist = ep.pick("final_distance_m", "final_dist_m", "final_dist")
-noise = ep.pick("noise_scale", "noise")
-policy = ep.pick("policy", "head", "config")
-display(aggregate(ep, (policy, noise), dist))
-ax = plots.error_curves(ep, noise, dist, group=(policy,))  # latent vs direct, per noise level
+display(pd.DataFrame(S.describe(S.EPISODES_TABLE)).set_index("column"))
+ep = res.run("eval").table(S.EPISODES_TABLE.name)
+require(ep, S.HEAD, S.NOISE, S.FINAL_DIST, S.SUCCESS, S.NAN)
+display(aggregate(ep, (S.HEAD, S.NOISE), S.FINAL_DIST))
+ax = plots.error_curves(ep, S.NOISE, S.FINAL_DIST, group=(S.HEAD,))  # latent vs direct
 ax.set_xlabel("observation noise (x the paper's sigmas)")
 plt.show()
-if ep.has("success"):
-    display(aggregate(ep, (policy, noise), "success"))
-for s in ep.unique(noise):
-    ok = ep.where(lambda r: not r.get("nan", False), **{noise: s})
-    lat = ok.where(**{policy: "latent"}).column(dist)
-    dire = ok.where(**{policy: "direct"}).column(dist)
+display(aggregate(ep, (S.HEAD, S.NOISE), S.SUCCESS))
+ok = ep[~ep[S.NAN].astype(bool)]
+for s in ep[S.NOISE].unique():
+    at = ok[ok[S.NOISE] == s]
+    lat = at.loc[at[S.HEAD] == "latent", S.FINAL_DIST].to_numpy(float)
+    dire = at.loc[at[S.HEAD] == "direct", S.FINAL_DIST].to_numpy(float)
     if lat.size and dire.size and dire.mean() > 0:
         r = relative_reduction(lat, dire)
         word = "lower" if r["reduction"] >= 0 else "higher"
         print(f"noise {s}: latent mean error {abs(r['reduction']):.0%} {word} than direct "
-              f"(reduction 1 - latent/direct, 95% CI {r['ci_lo']:+.0%} .. {r['ci_hi']:+.0%})")"""),
+              f"(reduction 1 - latent/direct, 95% CI {r[S.CI_LO]:+.0%} .. {r[S.CI_HI]:+.0%})")"""),
     md("""## Robustness curves over the noise scale (`experiments/noise_curves.py`)
 
 Each policy at noise scales 0 - 4 x the paper's sigmas, on all noise components and on each alone
@@ -244,10 +241,8 @@ from IPython.display import Image
 
 runs = [r for r in res.runs if r.config.get("study") == "noise_curves"]
 for run in runs:
-    display(run.table("curves").select("policy", "component", "noise", "episodes",
-                                       "nan_episodes", "final_dist_m", "final_dist_m_lo",
-                                       "final_dist_m_hi", "success_rate", "success_rate_lo",
-                                       "success_rate_hi", "lifted_rate"))
+    curves = run.table(S.CURVES_TABLE.name)
+    display(curves[[c for c in S.CURVES_TABLE.columns if c != S.HEAD]])
     if "noise_curves" in run.figures:
         display(Image(filename=str(run.figures["noise_curves"])))
     print(f"{run.name}: a policy {run.summary.get('break_rule', '')}")
@@ -260,32 +255,20 @@ if not runs:
           "DEXJAX_RESULTS=results/quickstart:results/noise_curves")"""),
     md("## Error vs training epochs"),
     code("""\
-by_epoch = res.runs_with("episodes", ["epoch"])
-evals = [n for n in ("policy_evals", "epoch_eval") if n in res.table_names]
-if by_epoch:  # experiments/noise_robustness.py: one row per episode and epoch
-    t = res.table("episodes", runs=by_epoch)
-    plots.error_vs_epochs(t, t.pick("final_distance_m", "final_dist_m", "final_dist"),
-                          group=(t.pick("policy", "head", "config"),
-                                 t.pick("noise_scale", "noise")))
-    plt.show()
-elif evals:  # the policy runs' own evaluations every few epochs (already aggregated)
-    t = res.table(evals[0])
-    v = t.pick("final_distance_m", "final_dist_m", "mean")
-    band = (f"{v}_lo", f"{v}_hi") if t.has(f"{v}_lo", f"{v}_hi") else None
-    group = [c for c in ("policy", "config", "noise_scale", "noise") if t.has(c)] or ["run"]
-    plots.error_vs_epochs(t, v, group=group, band=band)
+by_epoch = res.runs_with(S.EPISODES_TABLE.name, [S.EPOCH])
+if by_epoch:  # the policy runs' evaluations during training; experiments/noise_robustness.py
+    t = res.table(S.EPISODES_TABLE.name, runs=by_epoch)
+    plots.error_vs_epochs(t, S.FINAL_DIST, group=(S.HEAD, S.NOISE))
     plt.show()
 else:
     print("no per-epoch evaluations here: run "
           "`python experiments/noise_robustness.py --out results/noise_robustness`")"""),
     md("## Error vs number of demonstrations"),
     code("""\
-by_demos = res.runs_with("episodes", ["num_demos"])
+by_demos = res.runs_with(S.EPISODES_TABLE.name, [S.NUM_DEMOS])
 if by_demos:
-    t = res.table("episodes", runs=by_demos)
-    plots.error_vs_num_demos(t, t.pick("final_distance_m", "final_dist_m", "final_dist"),
-                             group=(t.pick("policy", "head", "config"),
-                                    t.pick("noise_scale", "noise")))
+    t = res.table(S.EPISODES_TABLE.name, runs=by_demos)
+    plots.error_vs_num_demos(t, S.FINAL_DIST, group=(S.HEAD, S.NOISE))
     plt.show()
 else:
     print("no results with a num_demos column here: run "
@@ -293,11 +276,9 @@ else:
     md("## Policy training"),
     code("""\
 fig, ax = plt.subplots(figsize=(6, 4))
-for name in ("policy_loss", "train_metrics"):
-    for run in res.runs_with(name, ["epoch"]):
-        t = run.table(name)
-        if t.has("loss") and run.name.split("/")[-1].startswith("policy"):
-            ax.plot(t.column("epoch"), t.column("loss"), label=run.name)
+for run in res.runs_with(S.POLICY_LOSS_TABLE.name, [S.EPOCH, S.LOSS]):
+    t = run.table(S.POLICY_LOSS_TABLE.name)
+    ax.plot(t[S.EPOCH], t[S.LOSS], label=run.name)
 ax.set_xlabel("epoch")
 ax.set_ylabel("behaviour-cloning loss")
 ax.set_yscale("log")
@@ -321,10 +302,8 @@ from dexjax.analysis import rollouts
 eps = rollouts.find_rollouts(res)
 print(f"{len(eps)} saved rollouts:", [e.label for e in eps])
 if res.has_run("eval"):
-    ep = res.run("eval").table("episodes")
-    cols = [c for c in ("policy", "config", "noise_scale", "noise", "seed", "episode",
-                        "final_distance_m", "final_dist_m", "success", "nan") if ep.has(c)]
-    display(ep.select(*cols))"""),
+    ep = res.run("eval").table(S.EPISODES_TABLE.name)
+    display(ep[[S.HEAD, S.NOISE, S.SEED, S.EPISODE, S.FINAL_DIST, S.SUCCESS, S.NAN]])"""),
     code("""\
 picked = rollouts.pick_success_failure(eps)
 if len(picked) < 2 and res.has_run("demos"):

@@ -3,21 +3,17 @@
 The results folder comes from the real pipeline: `dexjax quickstart --scale tiny --out <tmp>`
 (once per session). ``DEXJAX_NOTEBOOK_RESULTS=<folder>`` reuses a folder made earlier instead
 (``.ci/run`` passes the one its own tiny quickstart made); a quickstart's folder is held to the
-same checks as one made here.
-Only while the command does not exist, a stand-in folder in the same layout is written
-(``_fake_quickstart``, for developing the notebooks); each test prints which source it used.
+same checks as one made here. Each test prints which source it used.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from tests.conftest import REPO
@@ -29,73 +25,6 @@ pytest.importorskip("ipykernel")
 
 NOTEBOOKS = sorted((REPO / "notebooks").glob("[0-9][0-9]_*.ipynb"))
 CELL_TIMEOUT_S = 240
-
-
-def _quickstart_exists() -> bool:
-    return importlib.util.find_spec("dexjax.commands.quickstart") is not None
-
-
-def _fake_quickstart(out: Path) -> None:
-    """A stand-in for `dexjax quickstart --scale tiny`: the layout dexjax.pipeline writes, with
-    made-up numbers (for developing the notebooks only; nothing is trained, so no checkpoint)."""
-    from dexjax.configs import to_dict
-    from dexjax.data.containers import Demo, save
-    from dexjax.results import ResultsDir
-    from dexjax.sim.task import EnvConfig
-
-    rng = np.random.default_rng(0)
-    root = ResultsDir(out)
-    root.write_config({"scale": "tiny", "seed": 0}, study="quickstart")
-    rt = ResultsDir(out / "retarget")
-    rt.write_table("real_sequence", [
-        {"frame": t, "finger": f, "residual_m": float(abs(rng.normal(0, 1e-4))),
-         "converged": bool(rng.uniform() > 0.02)}
-        for t in range(621) for f in ("thumb", "index", "middle", "ring", "pinky")])
-    prior = ResultsDir(out / "prior")
-    (prior.path / "prior.json").write_text(json.dumps({"fps": 30, "sequences": 0}))
-    vae = ResultsDir(out / "vae")
-    vae.write_config({"latent_dim": 8, "chunk_len": 5}, study="vae")
-    vae.write_table("metrics", [{"step": s, "loss": 1.0 / (s + 1), "recon": 0.8 / (s + 1),
-                                 "kl": 0.05, "val_joint_rad": 0.1 / (s + 1) if s % 50 == 0
-                                 else ""} for s in range(0, 200, 10)])
-    sweep = ResultsDir(out / "sweep")
-    sweep.write_config({"latent_dims": [4, 8], "chunk_lens": [5, 10]}, study="vae_sweep")
-    sweep.write_table("sweep", [
-        {"latent_dim": d, "chunk_len": n, "seed": s, "val_joint_rad": 0.1 / d + 0.01 * n
-         + 0.001 * s, "val_wrist_mm": 5.0 / d + n * 0.1, "kl": 0.1, "train_s": 1.0}
-        for d in (4, 8) for n in (5, 10) for s in (0, 1)])
-    demos = ResultsDir(out / "demos")
-    start = np.zeros(25)
-    start[16:19], start[19], start[23] = (0.0, 0.0, 0.25), 1.0, 1.0  # identity rot6d, 25 cm up
-    still = np.tile(start, (20, 1))
-    index = {"fps": 30.0, "task": to_dict(EnvConfig()), "demos": []}
-    for i, ok in enumerate((True, False)):
-        save(demos.path / f"demo_{i}.npz", Demo(
-            actions=still, robot_state=still, fps=30.0,
-            object_pose=np.tile([0.02 * i, 0, 0.05, 1, 0, 0, 0], (20, 1))))
-        index["demos"].append({"name": f"demo_{i}", "file": f"demo_{i}.npz", "passed": ok,
-                               "success": ok})
-    (demos.path / "index.json").write_text(json.dumps(index))
-    for head in ("latent", "direct"):
-        pr = ResultsDir(out / f"policy_{head}")
-        pr.write_config({"policy": {"head": head}}, study="policy")
-        pr.write_table("policy_loss", [{"epoch": e + 1, "loss": 1.0 / (e + 1)} for e in range(20)])
-        evals = []
-        for e in (5, 10, 20):
-            m = float(rng.uniform(0.01, 0.1))
-            evals.append({"epoch": e, "config": head, "noise": 1.0, "final_dist_m": m,
-                          "final_dist_m_lo": m - 0.01, "final_dist_m_hi": m + 0.01})
-        pr.write_table("policy_evals", evals)
-    ev = ResultsDir(out / "eval")
-    rows = []
-    for head in ("latent", "direct"):
-        for z in (0.0, 1.0):
-            for e in range(4):
-                d = float(rng.uniform(0.0, 0.05 if head == "latent" else 0.15))
-                rows.append({"config": head, "seed": 0, "episode": e, "final_dist_m": d,
-                             "success": d < 0.03, "lifted": True, "nan": False, "noise": z})
-    rows[-1].update(final_dist_m=float("nan"), nan=True, success=False)
-    ev.write_table("episodes", rows)
 
 
 def _working_gl() -> str | None:
@@ -122,15 +51,10 @@ def small_results(tmp_path_factory) -> tuple[Path, str]:
             return Path(given), f"dexjax quickstart (reused: $DEXJAX_NOTEBOOK_RESULTS={given})"
         return Path(given), f"$DEXJAX_NOTEBOOK_RESULTS={given}"
     out = tmp_path_factory.mktemp("quickstart") / "results"
-    if _quickstart_exists():
-        cmd = [sys.executable, "-m", "dexjax.cli", "quickstart", "--scale", "tiny",
-               "--out", str(out)]
-        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900,
-                              check=False)
-        assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout}\n{proc.stderr}"
-        return out, "dexjax quickstart --scale tiny"
-    _fake_quickstart(out)
-    return out, "stand-in folder (dexjax quickstart does not exist yet)"
+    cmd = [sys.executable, "-m", "dexjax.cli", "quickstart", "--scale", "tiny", "--out", str(out)]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900, check=False)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout}\n{proc.stderr}"
+    return out, "dexjax quickstart --scale tiny"
 
 
 def test_notebooks_are_built_from_the_script():
@@ -192,9 +116,7 @@ def test_quickstart_summary_records_each_stages_inputs(small_results):
     from dexjax.pipeline import demo_files, latest_checkpoint
     from dexjax.results import content_hash
 
-    out, source = small_results
-    if source.startswith("stand-in"):
-        pytest.skip("the stand-in folder records no stage inputs")
+    out, _ = small_results
     inputs = json.loads((out / "summary.json").read_text())["inputs"]
 
     def sha(path: Path) -> str:
