@@ -23,6 +23,9 @@ Weights are random (``init_state`` / the VAE's ``init_params``): latency does no
 Per size and head: median and p99 of --calls timed calls after --warmup calls, plans/s
 (calls / total time), the jit compile time, and the same for eager on --eager-calls calls;
 accuracy: the largest |jitted - eager| over the chunk (m or rad). Goal: median and p99 <= 2 ms.
+XLA's CPU thread pool is left as it is (XLA_FLAGS, recorded in settings); on a loaded machine
+``XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"`` can be
+faster (one run here: quickstart-paper latent 17.6 -> 6.6 ms median).
 Ends with one JSON line (benchmarks/common.py): ours = jitted plans/s of the last size's first
 head, the baseline its eager twin; every size and head in settings.
 """
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import time
 
 import jax
@@ -172,6 +176,7 @@ def main(argv=None) -> None:
             "calls": args.calls,
             "eager_calls": args.eager_calls,
             "warmup": args.warmup,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
         },
     )
 
