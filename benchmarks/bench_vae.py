@@ -150,7 +150,7 @@ def torch_throughput(cfg: VAEConfig, batch: int, steps: int, frames: int, device
         return timed()
     try:
         return timed()
-    except Exception as e:  # a baseline that cannot run is recorded, not fatal
+    except Exception as e:  # noqa: BLE001 - a baseline that cannot run is recorded, not fatal
         return f"torch.compile failed: {type(e).__name__}: {str(e)[:300]}"
 
 

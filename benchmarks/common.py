@@ -61,7 +61,7 @@ def plain(x: Any) -> Any:
 
 def _rate(name: str, v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} is {v!r}; expected a rate in items/s (a number)")
+        raise TypeError(f"{name} is {v!r}; expected a rate in items/s (a number)")
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"{name} is {v!r}; expected a finite rate > 0 items/s")
     return float(v)
@@ -82,7 +82,8 @@ def result_line(bench: str, ours_per_s: float | None, baselines: Mapping[str, fl
         device: default ``device_string()`` (JAX's first device).
 
     Raises:
-        ValueError: an empty name, or a rate that is not a finite number > 0.
+        ValueError: an empty name, or a rate that is not finite and > 0.
+        TypeError: a rate that is not a number; a value JSON cannot hold.
     """
     if not isinstance(bench, str) or not bench:
         raise ValueError(f"bench is {bench!r}; expected a non-empty name")
@@ -124,8 +125,8 @@ def random_policy(train_cfg, vae_cfg=None):
     if pc.head == "latent" and vae_cfg is None:
         raise ValueError("random_policy: the latent head needs a VAEConfig (vae_cfg=None given)")
     params = jax.jit(tp.init_state, static_argnums=0)(train_cfg, jax.random.PRNGKey(0)).params
-    ones = lambda n: np.ones(n, np.float32)  # noqa: E731
-    zeros = lambda n: np.zeros(n, np.float32)  # noqa: E731
+    ones = lambda n: np.ones(n, np.float32)
+    zeros = lambda n: np.zeros(n, np.float32)
     a = pc.action_dim
     norm = tp.Normalizer(zeros(a), ones(a), zeros(a), ones(a), zeros(pc.object_dim),
                          ones(pc.object_dim))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "benchmarks"))
-import common  # noqa: E402
+import common
 
 SCHEMA = ["bench", "device", "ours_per_s", "baselines", "accuracy", "settings"]
 
@@ -46,15 +46,19 @@ def test_default_device_names_jax_and_cores():
     assert common.result_line("demo", None, {})["ours_per_s"] is None
 
 
-@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf"), True, "fast"])
-def test_bad_ours_is_named(bad):
-    with pytest.raises(ValueError, match="ours_per_s"):
+@pytest.mark.parametrize("bad,error", [(0.0, ValueError), (-1.0, ValueError),
+                                       (float("nan"), ValueError), (float("inf"), ValueError),
+                                       (True, TypeError), ("fast", TypeError)])
+def test_bad_ours_is_named(bad, error):
+    with pytest.raises(error, match="ours_per_s"):
         common.result_line("demo", bad, {})
 
 
-@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), True, None])
-def test_bad_baseline_is_named(bad):
-    with pytest.raises(ValueError, match="'pool'"):
+@pytest.mark.parametrize("bad,error", [(0.0, ValueError), (-1.0, ValueError),
+                                       (float("nan"), ValueError), (True, TypeError),
+                                       (None, TypeError)])
+def test_bad_baseline_is_named(bad, error):
+    with pytest.raises(error, match="'pool'"):
         common.result_line("demo", 1.0, {"pool": bad})
 
 
