@@ -2,13 +2,15 @@
 on the same targets, with accuracy side by side.
 
     python benchmarks/bench_retarget.py --batch 16 64 --baseline-frames 100
-    python benchmarks/bench_retarget.py --batch 1024 4096 --frames 621   # on a GPU
+    python benchmarks/bench_retarget.py --batch 4096 16384 --frames 621   # on a GPU
 
-Inputs: B copies of the real 621-frame MediaPipe sequence (assets/data), each with its own 1 mm
-Gaussian keypoint noise, cut to --frames frames, mapped to per-finger palm-frame targets.
+Inputs: B copies of the real 621-frame MediaPipe sequence (assets/data), with 1 mm Gaussian
+keypoint noise (64 distinct noisy copies, repeated for larger batches), cut to --frames frames,
+mapped to per-finger palm-frame targets.
 
-- ours: ``retarget_arrays_split`` (the batch split over one thread per core, each chunk one call of
-  the jitted ``retarget_arrays_batch``; frames/s timed on a second call, after compilation).
+- ours: ``retarget_arrays_split`` (on a CPU the batch split over one thread per core, each chunk
+  one call of the jitted ``retarget_arrays_batch``; on a GPU one call; frames/s timed on a second
+  call, after compilation).
 - scipy_numpy_pool: dexjax.retarget.reference, the same two-stage algorithm written in numpy
   (forward kinematics and analytic Jacobians of each finger from the model constants) with
   ``scipy.optimize.least_squares`` (trf, bounds) per stage at our LM's tolerances (xtol, ftol,
@@ -49,20 +51,26 @@ from dexjax.spaces import FINGERS, HAND_JOINTS, KEYPOINTS
 MINK_TOL = 1e-5  # metres: a mink frame stops once every fingertip is this close
 
 
+DISTINCT = 64  # noisy sequences made; a larger batch repeats them (a sequence's result does not
+# depend on the others in its batch, and the host need not prepare millions of frames)
+
+
 def make_batch(b: int, t: int, cfg: RetargetConfig, seed: int = 0):
-    """B noisy copies of the real sequence -> (keypoints, wrist_pos, wrist_quat, lengths)."""
+    """B noisy copies of the real sequence -> (keypoints, wrist_pos, wrist_quat, lengths), numpy
+    arrays in JAX's default float dtype; copy i is noisy copy ``i % DISTINCT``."""
     kp = np.load(asset_path(REAL_SEQUENCE))[:t]
     rng = np.random.default_rng(seed)
-    noise = rng.normal(0.0, 1e-3, (b, *kp.shape))
+    noise = rng.normal(0.0, 1e-3, (min(b, DISTINCT), *kp.shape))
     noise[:, :, 0] = 0.0  # the wrist stays the origin
     motions = [HandMotion.from_wrist_frame_keypoints(k, 30.0) for k in kp + noise]
     preps = [prepare_motion(m, cfg) for m in motions]
     dt = jnp.zeros(()).dtype
+    rows = np.arange(b) % len(preps)
     return (
-        jnp.asarray(np.stack([p.keypoints for p in preps]), dt),
-        jnp.zeros((b, t, 3), dt),
-        jnp.tile(jnp.asarray([1.0, 0, 0, 0], dt), (b, t, 1)),
-        jnp.asarray(np.stack([p.human_lengths for p in preps]), dt),
+        np.stack([p.keypoints for p in preps]).astype(dt)[rows],
+        np.zeros((b, t, 3), dt),
+        np.tile(np.asarray([1.0, 0, 0, 0], dt), (b, t, 1)),
+        np.stack([p.human_lengths for p in preps]).astype(dt)[rows],
     )
 
 
@@ -172,6 +180,7 @@ def main() -> None:
     cfg = RetargetConfig()
     hand = load_hand()
     cores = os.cpu_count()
+    threads = cores if jax.default_backend() == "cpu" else 1  # retarget_arrays_split's default
     device = f"{jax.devices()[0].device_kind} ({jax.default_backend()}), {cores} CPU cores"
     print(f"device: {device}; dtype {jnp.zeros(()).dtype}", flush=True)
     ours = {}
@@ -247,7 +256,7 @@ def main() -> None:
                     "mink_iters": args.mink_iters,
                     "mink_tol_m": MINK_TOL,
                     "workers": cores,
-                    "ours_threads": min(args.threads or cores, best_b),
+                    "ours_threads": min(args.threads or threads, best_b),
                     **({"notes": notes} if notes else {}),
                 },
             }

@@ -32,6 +32,7 @@ from dexjax.retarget.pipeline import (
     sequence_targets,
 )
 from dexjax.retarget.plots import plot_retarget_strip
+from dexjax.retarget.solve import KEYPOINTS_EVALUATED, _kinematics, batch_chains
 from dexjax.spaces import (
     FINGER_JOINTS,
     FINGER_KEYPOINTS,
@@ -124,6 +125,32 @@ def test_chain_jacobian_matches_fk_and_central_differences(hand, finger):
         assert np.abs(jac).max() > 0.01
 
 
+def test_batch_chains_give_each_fingers_keypoints_and_jacobian(hand):
+    # The sequence solver runs all five fingers in the thumb's chain structure (the 3-DoF
+    # fingers' coupled DIP through a placeholder joint): its keypoints against finger_forward,
+    # its Jacobian against central differences of finger_forward; the placeholder's column is 0.
+    chains, joints = batch_chains(hand, 1, CFG, jnp.float32)
+    rng = np.random.default_rng(2)
+    lo, hi = np.asarray(hand.lower), np.asarray(hand.upper)
+    q16 = lo + rng.uniform(size=16) * (hi - lo)
+    q = np.where(joints >= 0, q16[joints], 0.0).T  # [n, F]
+    kp, jac = (np.asarray(a) for a in _kinematics(chains, jnp.asarray(q, jnp.float32)))
+    eps = 1e-3
+    for f, name in enumerate(FINGERS):
+        idx = list(FINGER_JOINTS[name])
+
+        def fk(x, name=name):
+            return np.asarray(finger_forward(hand, name, jnp.asarray(x, jnp.float32)))
+
+        want = fk(q16[idx])[list(KEYPOINTS_EVALUATED)]
+        np.testing.assert_allclose(kp[..., f], want, atol=1e-6)
+        for j in range(len(idx)):
+            step = eps * np.eye(len(idx))[j]
+            fd = (fk(q16[idx] + step) - fk(q16[idx] - step))[list(KEYPOINTS_EVALUATED)] / (2 * eps)
+            np.testing.assert_allclose(jac[:, :, j, f], fd, atol=3e-5)
+        assert np.all(jac[:, :, len(idx) :, f] == 0.0)
+
+
 def _per_frame_path(hand, targets, cfg):
     """The solve as the previous solver ran it: ``solve_frame`` (dexjax.ik.solve, forward-mode
     Jacobians of dexjax.hand.kinematics, all fingers of a frame synchronised) in one lax.scan:
@@ -152,12 +179,16 @@ def _per_frame_path(hand, targets, cfg):
 
 @pytest.mark.slow  # compiles the per-frame path (~25 s on 2 cores)
 def test_solver_equals_the_per_frame_path_on_the_real_sequence(hand, real_motion, real_traj):
-    # The sequence solver (closed-form chain, each finger at its own pace) against the previous
-    # solver's path on the real sequence. Where both reach the fingertip (< 0.01 mm) the 3-DoF
-    # fingers agree to 1e-4 rad (p99; a few frames near a singular pose differ more). The
-    # thumb's redundant direction is set by where stage 1 stops (ftol), so its result moves with
-    # rounding alone: the per-frame path against itself with reordered float32 sums differed by
-    # up to 1.6e-3 rad on 212 of its 384 reached frames; hence the thumb's bound.
+    # The sequence solver (closed-form chain, all five fingers in one loop, each at its own
+    # pace) against the previous solver's path on the real sequence. Where both reach the
+    # fingertip (< 0.01 mm) the 3-DoF fingers agree to 1e-4 rad (p99; a few frames near a
+    # singular pose differ more). The thumb does not, and rounding alone decides by how much: the
+    # same solver compiled alone (not inside the pipeline's program) differs from the path by a
+    # median 4e-4 rad instead of 4e-5. Not the stopping tests: with ftol 0 and xtol 1e-7 in both
+    # the thumb still differs by up to 9e-4 rad. It is the memory of the thumb's redundant
+    # direction: the temporal pull (0.05 m/rad) outweighs its MCP/IP keypoint terms, so a
+    # difference made once (up to 2e-5 rad before frame 50, 1e-2 within frames 50-150) is
+    # carried on: ~1e-3 rad over frames 150-550, 5e-6 after them. Hence the thumb's bound.
     prep = prepare_motion(real_motion, CFG)
     targets, _ = jax.jit(sequence_targets)(
         hand, jnp.asarray(prep.keypoints, jnp.float32), jnp.asarray(prep.human_lengths, jnp.float32)

@@ -270,7 +270,8 @@ def retarget_arrays_split(
     workers: int | None = None,
 ):
     """``retarget_arrays_batch`` with the batch split into ``workers`` equal chunks solved at
-    once from a thread pool, one per CPU core by default (``os.cpu_count()``, at most B).
+    once from a thread pool, by default one per CPU core (``os.cpu_count()``, at most B) on the
+    CPU backend and one chunk (no split) on an accelerator, where one call fills the device.
 
     The solver's loops run one XLA CPU thread each, so one call uses one core; JAX releases the
     GIL while a computation runs, and chunks of one shape share one compiled program (a short
@@ -281,7 +282,8 @@ def retarget_arrays_split(
     """
     arrays = [np.asarray(a) for a in (keypoints, wrist_pos, wrist_quat, human_lengths)]
     b = arrays[0].shape[0]
-    workers = max(1, min(workers or os.cpu_count() or 1, b))
+    default = (os.cpu_count() or 1) if jax.default_backend() == "cpu" else 1
+    workers = max(1, min(workers or default, b))
     if workers == 1:
         return jax.device_get(retarget_arrays_batch(hand, *arrays, cfg=cfg))
     size = math.ceil(b / workers)

@@ -24,23 +24,26 @@ stages that are one ``lax.scan`` over the same compiled LM loop:
   (limited) polish is kept where it brings the fingertip closer than stage 1, and the residual
   of the returned pose is reported.
 
-The four 3-DoF fingers are one vmapped solve (``stacked_fingers``); the thumb is another.
+``solve_frame`` solves one frame with the generic ``dexjax.ik.solve`` (forward-mode Jacobians of
+dexjax.hand.kinematics; the four 3-DoF fingers one vmapped solve, ``stacked_fingers``, the thumb
+another), as the previous, synchronised solver ran it; the tests compare the two.
 
-Along sequences (``solve_sequences``, B at once) every finger of every sequence is a *slot*
-that runs through its frames at its own pace, all slots in one ``lax.while_loop`` per finger
-structure (thumb; the four 3-DoF fingers) whose problems lie on a trailing axis, so that every
-operation is elementwise (structure of arrays; dexjax.retarget.chain's closed-form kinematics,
-dexjax.ik's LM step functions). Each loop iteration evaluates each slot's kinematics once; a slot
-that finishes a stage or a frame goes on with the next one in the same iteration, so no finger
-waits for the slowest problem of the batch (a synchronised batch runs every frame for as many
-iterations as its slowest member needs). Each slot solves frame 0 from ``cfg.num_starts``
-starts spread over the joint limits, one after the other in the same loop (with the larger
-first-frame budget), keeping the start with the lowest stage-1 keypoint cost; every later frame
-starts from the previous frame's solution. One loop body per finger structure serves both
-(solving the starts as extra parallel slots in a second loop doubled the compiled program: XLA
-compile 43 s against 17 s on 2 cores). ``solve_frame`` is the same solve for one frame with the
-generic ``dexjax.ik.solve`` (forward-mode Jacobians of dexjax.hand.kinematics), as the
-previous, synchronised solver ran it; the tests compare the two.
+Along sequences (``solve_sequences``, B at once) every finger of every sequence is a *slot* that
+runs through its frames at its own pace, all 5 B slots in one ``lax.while_loop`` whose problems lie
+on a trailing axis, so that every operation is elementwise (structure of arrays;
+dexjax.retarget.chain's closed-form kinematics, dexjax.ik's LM step functions). The 3-DoF fingers
+take the thumb's structure (``batch_chains``: their coupled DIP hinge driven through a fixed
+placeholder joint), so one loop body serves all five fingers: one loop over 5 B slots replaces a
+thumb loop and a finger loop run one after the other (on a CPU an iteration over a few dozen slots
+costs little more than over a few), and one body compiles faster. Each loop iteration evaluates
+each slot's kinematics once; a slot that finishes a stage or a frame goes on with the next one in
+the same iteration, so no finger waits for the slowest problem of the batch (a synchronised batch
+runs every frame for as many iterations as its slowest member needs). Each slot solves frame 0 from
+``cfg.num_starts`` starts spread over the joint limits, one after the other in the same loop (with
+the larger first-frame budget), keeping the start with the lowest stage-1 keypoint cost; every
+later frame starts from the previous frame's solution. One loop body serves both (solving the
+starts as extra parallel slots in a second loop doubled the compiled program: XLA compile 43 s
+against 17 s on 2 cores).
 """
 
 from __future__ import annotations
@@ -62,14 +65,6 @@ STACKED: tuple[str, ...] = ("index", "middle", "ring", "pinky")
 """The 3-DoF fingers, solved as one vmapped batch (``stacked_fingers``); FINGERS = thumb +
 STACKED."""
 assert FINGERS == ("thumb", *STACKED)
-
-_JOINT_FINGER = np.array(
-    [
-        next(f for f, n in enumerate(FINGERS) if j in FINGER_JOINTS[n])
-        for j in range(NUM_HAND_JOINTS)
-    ]
-)
-"""[J] the finger of each joint."""
 
 
 @struct.dataclass
@@ -122,7 +117,7 @@ def temporal_weight(tip_start, tip_target, w_q: float, cfg: RetargetConfig) -> j
         tip_start: [3, ...] fingertip at the start (the previous frame's pose), palm frame, metres
             (trailing axes: a batch).
         tip_target: [3, ...] this frame's fingertip target, metres.
-        w_q: the finger's configured pull, m/rad.
+        w_q: the finger's configured pull, m/rad ([] or [...]).
         cfg: settings (``pull_error_scale`` metres, ``pull_max_factor``).
 
     Returns:
@@ -135,7 +130,7 @@ def temporal_weight(tip_start, tip_target, w_q: float, cfg: RetargetConfig) -> j
         targets. ``pull_error_scale = 0`` disables the growth.
     """
     if cfg.pull_error_scale == 0:
-        return jnp.full(tip_start.shape[1:], w_q, tip_start.dtype)
+        return jnp.broadcast_to(jnp.asarray(w_q, tip_start.dtype), tip_start.shape[1:])
     err = jnp.sqrt(jnp.sum((tip_start - tip_target) ** 2, axis=0))
     return w_q * jnp.clip(err / cfg.pull_error_scale, 1.0, cfg.pull_max_factor)
 
@@ -314,17 +309,129 @@ def solve_frame(
     return FrameSolution(q, *per_finger)
 
 
-def _keep_better(best: FrameSolution, new: FrameSolution) -> FrameSolution:
-    """Per finger, the solution of lower stage-1 cost (ties: ``best``)."""
-    better = new.cost < best.cost  # [F]
-    per_joint = better[jnp.asarray(_JOINT_FINGER)]
-    return FrameSolution(
-        q=jnp.where(per_joint, new.q, best.q),
-        tip_residual=jnp.where(better, new.tip_residual, best.tip_residual),
-        converged=jnp.where(better, new.converged, best.converged),
-        iterations=best.iterations + new.iterations,
-        cost=jnp.where(better, new.cost, best.cost),
+@struct.dataclass
+class _Chains:
+    """The P finger chains of a batch, every one in the thumb's structure (``batch_chains``).
+
+    Attributes:
+        consts: ChainConstants [P]; every chain's hinge s is driven by joint s.
+        tie: [P] bool, the last hinge follows joint 2 (a coupled DIP: its chain input is q[2],
+            and joint 3 is a placeholder fixed at 0 whose Jacobian column is 0).
+        active: [n, P] 1 for a real joint, 0 for the placeholder (it gets no joint pull, so it
+            does not enter the damping's ``max(diag(J^T J))``).
+        lower, upper: [n, P] joint limits, rad (0 and 0 for the placeholder).
+        wsq1, wsq2: [K, P] squared weights of the evaluated keypoints in stage 1 and the polish.
+        w_q: [P] the stage-1 temporal pull of warm frames, m/rad.
+    """
+
+    consts: ChainConstants
+    tie: jnp.ndarray
+    active: jnp.ndarray
+    lower: jnp.ndarray
+    upper: jnp.ndarray
+    wsq1: jnp.ndarray
+    wsq2: jnp.ndarray
+    w_q: jnp.ndarray
+
+
+KEYPOINTS_EVALUATED: tuple[int, ...] = (1, 2, 3)
+"""Chain keypoints the sequence solver evaluates (the tip last); the base is fixed."""
+
+
+def batch_chains(hand, num: int, cfg: RetargetConfig, dtype) -> tuple[_Chains, np.ndarray]:
+    """The five fingers of ``num`` sequences as one batch of chains in the thumb's structure.
+
+    The 3-DoF fingers' last hinge (DIP) follows their joint 2 (PIP); written as a chain driven by
+    a fourth, placeholder joint whose input is replaced by joint 2 (``_kinematics``), every finger
+    has the thumb's structure, so all five share one loop body. The placeholder is fixed at 0
+    (bounds 0, 0), its Jacobian column and pull are 0: the LM steps of the real joints are those of
+    the 3-joint problem (the appended zero row and column leave the Cholesky factor of the others
+    unchanged), and its keypoint weights of 0 make the fingers' extra keypoints cost nothing.
+
+    Args:
+        hand: HandKinematics. num: B sequences. cfg: settings (weights). dtype: float dtype.
+
+    Returns:
+        (_Chains with P = F * B, slot ``f * B + b`` = finger f of sequence b; joints [F, n], the
+        index among the 16 joints of each finger's chain joint, -1 for the placeholder).
+
+    Raises:
+        ValueError: if a finger's chain is neither structured like the thumb's nor like it with
+            the last hinge following the joint before it.
+    """
+    ref = chain_constants(hand, "thumb")
+    n = len(FINGER_JOINTS["thumb"])
+    per, tie, joints = [], [], []
+    for finger in FINGERS:
+        c = chain_constants(hand, finger)
+        coupled = c.src[:-1] + (c.src[-2],)
+        ok = c.kp_frame == ref.kp_frame and (
+            c.src == ref.src or (c.src == coupled and ref.src == coupled[:-1] + (n - 1,))
+        )
+        if not ok:
+            raise ValueError(
+                f"the {finger} chain (steps driven by {c.src}, keypoint frames {c.kp_frame}) is "
+                f"not structured like the thumb's ({ref.src}, {ref.kp_frame})"
+            )
+        per.append(c.replace(src=ref.src))
+        tie.append(c.src != ref.src)
+        own = FINGER_JOINTS[finger]
+        joints.append(list(own) + [-1] * (n - len(own)))
+    joints = np.array(joints)
+    consts = jax.tree.map(lambda *xs: jnp.stack(xs, axis=-1).astype(dtype), *per)
+
+    def slots(x):  # [..., F] -> [..., F * B]
+        return jnp.repeat(jnp.asarray(x), num, axis=-1)
+
+    def limit(v):
+        return jnp.where(joints.T >= 0, jnp.asarray(v, dtype)[joints.T], 0.0)  # [n, F]
+
+    weights1, weights2 = [], []
+    for finger in FINGERS:
+        w_k, _ = stage_weights(finger, cfg)
+        weights1.append([w_k if c < 3 else 1.0 for c in KEYPOINTS_EVALUATED])
+        weights2.append([0.0 if c < 3 else 1.0 for c in KEYPOINTS_EVALUATED])
+    chains = _Chains(
+        consts=jax.tree.map(slots, consts),
+        tie=slots(np.array(tie)),
+        active=slots((joints.T >= 0).astype(dtype)),
+        lower=slots(limit(hand.lower)),
+        upper=slots(limit(hand.upper)),
+        wsq1=slots(np.square(np.array(weights1, dtype).T)),
+        wsq2=slots(np.square(np.array(weights2, dtype).T)),
+        w_q=slots(np.array([stage_weights(f, cfg)[1] for f in FINGERS], dtype)),
     )
+    return chains, joints
+
+
+def _kinematics(ch: _Chains, q: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Evaluated keypoints [K, 3, P] m and their Jacobian [K, 3, n, P] m/rad at q [n, P]: the
+    chain driven by q, with a tied chain's last input q[2] and its column added to joint 2's."""
+    last = q.shape[0] - 1
+    q_chain = q.at[last].set(jnp.where(ch.tie, q[last - 1], q[last]))
+    kp, jac = chain_forward(ch.consts, q_chain, KEYPOINTS_EVALUATED)
+    tail = jac[:, :, last]
+    cols = [jac[:, :, j] for j in range(last - 1)]
+    cols += [jac[:, :, last - 1] + jnp.where(ch.tie, tail, 0.0), jnp.where(ch.tie, 0.0, tail)]
+    return kp, jnp.stack(cols, axis=2)
+
+
+@struct.dataclass
+class _Pose:
+    """A finger pose with what picking among poses needs (trailing axis: P slots).
+
+    Attributes:
+        q: [n, P] rad. kp, jac: [K, 3, P] m and [K, 3, n, P] m/rad at q.
+        err: [P] fingertip residual, m. conv: [P] bool, the stage that gave it converged.
+        cost: [P] the frame's stage-1 keypoint cost, m^2 (picks among frame 0's starts).
+    """
+
+    q: jnp.ndarray
+    kp: jnp.ndarray
+    jac: jnp.ndarray
+    err: jnp.ndarray
+    conv: jnp.ndarray
+    cost: jnp.ndarray
 
 
 @struct.dataclass
@@ -339,13 +446,12 @@ class _Slots:
             3 done.
         lm: LMState of the current stage ([n, P] ...).
         kp, jac: [K, 3, P], [K, 3, n, P] keypoints and Jacobian at ``lm.x``.
+        kp_cost: [P] the keypoint cost at ``lm.x`` (without the pull), m^2.
         q_ref: [n, P] the current stage's pull reference. w_reg: [P] its weight, m/rad.
         x0: [n, P] the frame's start.
-        x1, kp1, jac1: the stage-1 pose and its keypoints and Jacobian.
-        e1: [P] its fingertip residual, m. conv1: [P]. it1: [P] int32. cost1: [P] keypoint cost.
-        bq, bkp, bjac, berr, bconv, bcost: frame 0's best start so far (lowest stage-1 keypoint
-            cost; ties: the earlier start): pose, its keypoints and Jacobian, residual, converged,
-            cost. bit: [P] int32 frame 0's iterations summed over the starts so far.
+        stage1: _Pose, the frame's stage-1 result. it1: [P] int32 its iterations.
+        best: _Pose, frame 0's best start so far (lowest stage-1 keypoint cost; ties: the
+            earlier start). it0: [P] int32 frame 0's iterations summed over the starts so far.
         out_f: [n + 2, T + 1, P] the per-frame results: pose (rad), tip residual (m), stage-1
             cost (m^2); out_i: [2, T + 1, P] int32 iterations, converged. Row T is a spare
             that slots with nothing to write write to.
@@ -357,23 +463,14 @@ class _Slots:
     lm: LMState
     kp: jnp.ndarray
     jac: jnp.ndarray
+    kp_cost: jnp.ndarray
     q_ref: jnp.ndarray
     w_reg: jnp.ndarray
     x0: jnp.ndarray
-    x1: jnp.ndarray
-    kp1: jnp.ndarray
-    jac1: jnp.ndarray
-    e1: jnp.ndarray
-    conv1: jnp.ndarray
+    stage1: _Pose
     it1: jnp.ndarray
-    cost1: jnp.ndarray
-    bq: jnp.ndarray
-    bkp: jnp.ndarray
-    bjac: jnp.ndarray
-    berr: jnp.ndarray
-    bconv: jnp.ndarray
-    bcost: jnp.ndarray
-    bit: jnp.ndarray
+    best: _Pose
+    it0: jnp.ndarray
     out_f: jnp.ndarray
     out_i: jnp.ndarray
 
@@ -383,12 +480,12 @@ def _select(mask, new, old):
     return jax.tree.map(lambda a, b: jnp.where(mask, a, b), new, old)
 
 
-def _normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg):
+def _normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg, active):
     """Cost, J^T r and J^T J of ``r = [w_k (kp_k - tgt_k) for each keypoint, w_reg (x - q_ref)]``.
 
     Args:
         kp: [K, 3, P] m. jac: [K, 3, n, P] m/rad. tgt: [K, 3, P] m. wsq: [K, P] squared weights.
-        x, q_ref: [n, P] rad. w_reg: [P] m/rad.
+        x, q_ref: [n, P] rad. w_reg: [P] m/rad. active: [n, P] 1 where the pull applies.
 
     Returns:
         (cost [P] m^2, grad [n, P], jtj [n, n, P], keypoint cost [P] m^2 without the pull).
@@ -403,7 +500,8 @@ def _normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg):
     n = x.shape[0]
     wjac = wsq[:, None, None] * jac
     jtj = jnp.sum(wjac[:, :, :, None] * jac[:, :, None, :], axis=(0, 1))
-    return cost, grad, jtj + w2 * jnp.eye(n, dtype=x.dtype)[:, :, None], kp_cost
+    diag = jnp.eye(n, dtype=x.dtype)[:, :, None] * (w2 * active)[:, None]
+    return cost, grad, jtj + diag, kp_cost
 
 
 def _tip_error(kp, tgt):
@@ -412,247 +510,165 @@ def _tip_error(kp, tgt):
     return jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
 
 
-def _solve_slots(
-    consts: ChainConstants,
-    targets: jnp.ndarray,
-    starts: jnp.ndarray,
-    lower: jnp.ndarray,
-    upper: jnp.ndarray,
-    weights: tuple[tuple[float, ...], tuple[float, ...]],
-    keypoints: tuple[int, ...],
-    w_q: float,
-    cfg: RetargetConfig,
-) -> _Slots:
+def _finite_cost(c):
+    return jnp.where(jnp.isnan(c), jnp.inf, c)
+
+
+def _solve_slots(ch: _Chains, targets: jnp.ndarray, starts: jnp.ndarray, cfg) -> _Slots:
     """Solve P finger chains along their frames, each chain at its own pace (module docstring).
 
     One ``lax.while_loop`` iteration evaluates every slot's kinematics once: at its LM trial
-    point, or (mode 2) at its limited polish pose; the stage changes that need no new
-    kinematics (a stage's end, the next stage's, start's or frame's start) follow in the same
-    iteration. Frame 0 is solved from each of the S starts in turn (cold: no pull, no polish
-    limit, budget ``cfg.first_frame_iters``), keeping the start of the lowest stage-1 keypoint
-    cost; every later frame starts warm from the previous one (budget ``cfg.lm.max_iters``).
-    A slot that finishes a frame starts its next one at once, so no slot waits for the slowest
-    problem of a batch, and the loop runs about as many iterations as the busiest slot needs.
-    One loop (one compiled body) serves the starts and the sequence.
+    point, or (mode 2) at its limited polish pose; a stage that ends (or a pick) starts the next
+    stage, start or frame in the same iteration from kinematics already at hand (one set of normal
+    equations for all such starts). Frame 0 is solved from each of the S starts in turn (cold: no
+    pull, no polish limit, budget ``cfg.first_frame_iters``), keeping the start of the lowest
+    stage-1 keypoint cost; every later frame starts warm from the previous one (budget
+    ``cfg.lm.max_iters``). A slot that finishes a frame starts its next one at once, so no slot
+    waits for the slowest problem of a batch, and the loop runs about as many iterations as the
+    busiest slot needs. One loop (one compiled body) serves the starts, the sequence and every
+    finger.
 
     Args:
-        consts: ChainConstants with a trailing P axis.
+        ch: the P chains (``batch_chains``).
         targets: [K, 3, T, P] palm-frame targets of the evaluated keypoints, m.
         starts: [S, n, P] the starts of frame 0, rad.
-        lower, upper: [n, P] joint limits, rad.
-        weights: static (stage 1, polish) weights of the evaluated keypoints.
-        keypoints: static chain indices evaluated (the tip last).
-        w_q: the temporal pull of stage 1 on warm frames, m/rad.
         cfg: settings.
 
     Returns:
-        the final _Slots; its ``out_f`` and ``out_i`` hold the per-frame results (frame 0: the best start;
-        its iterations summed over the starts).
+        the final _Slots; its ``out_f`` and ``out_i`` hold the per-frame results (frame 0: the
+        best start; its iterations summed over the starts).
     """
     s_num, n, p = starts.shape
     t_max = targets.shape[2]
     dtype = starts.dtype
     iota = jnp.arange(p)
-    wsq1, wsq2 = (jnp.asarray(w, dtype)[:, None] ** 2 for w in weights)
-    # the kinematics at every start, once: [S, K, 3, P], [S, K, 3, n, P]
-    skp, sjac = chain_forward(
-        jax.tree.map(lambda c: jnp.tile(c, s_num), consts),
-        jnp.moveaxis(starts, 0, 1).reshape(n, s_num * p),
-        keypoints,
-    )
-    skp = jnp.moveaxis(skp.reshape(*skp.shape[:-1], s_num, p), -2, 0)
-    sjac = jnp.moveaxis(sjac.reshape(*sjac.shape[:-1], s_num, p), -2, 0)
+    w_p = jnp.full(p, cfg.polish_weight, dtype)
+    skp, sjac = jax.vmap(functools.partial(_kinematics, ch))(starts)  # kinematics at every start
 
     def frame_targets(t):
         return targets[:, :, jnp.minimum(t, t_max - 1), iota]
 
-    def start_frame(s: _Slots, mask, x0, kp, jac, t) -> _Slots:
-        tgt = frame_targets(t)
-        w_pull = jnp.where(t > 0, temporal_weight(kp[-1], tgt[-1], w_q, cfg), 0.0)
-        eqs = _normal_equations(kp, jac, tgt, wsq1, x0, x0, w_pull)[:3]
-        lm = lm_start(x0, *eqs, lower, upper, cfg.lm)
-        new = s.replace(
-            t=t,
-            mode=jnp.where(t < t_max, 0, 3),
-            lm=lm,
-            kp=kp,
-            jac=jac,
-            q_ref=x0,
-            w_reg=w_pull,
-            x0=x0,
-        )
-        return _select(mask, new, s)
+    def budget(t):
+        return jnp.where(t == 0, cfg.first_frame_iters, cfg.lm.max_iters)
 
-    def advance(s: _Slots) -> _Slots:
-        """Stage ends and starts that need no kinematics: stage 1 -> polish -> pick."""
-        budget = jnp.where(s.t == 0, cfg.first_frame_iters, cfg.lm.max_iters)
-        tgt = frame_targets(s.t)
-        done1 = (s.mode == 0) & ~lm_running(s.lm, budget)
-        *_, kp_cost = _normal_equations(s.kp, s.jac, tgt, wsq1, s.lm.x, s.q_ref, s.w_reg)
-        w_p = jnp.full(p, cfg.polish_weight, dtype)
-        eqs = _normal_equations(s.kp, s.jac, tgt, wsq2, s.lm.x, s.lm.x, w_p)[:3]
-        polish = s.replace(
-            mode=jnp.ones_like(s.mode),
-            lm=lm_start(s.lm.x, *eqs, lower, upper, cfg.lm),
-            q_ref=s.lm.x,
-            w_reg=w_p,
-            x1=s.lm.x,
-            kp1=s.kp,
-            jac1=s.jac,
-            e1=_tip_error(s.kp, tgt),
-            conv1=s.lm.converged,
-            it1=s.lm.it,
-            cost1=kp_cost,
-        )
-        s = _select(done1, polish, s)
-        done2 = (s.mode == 1) & ~lm_running(s.lm, budget)
-        return s.replace(mode=jnp.where(done2, 2, s.mode))
+    def equations(kp, jac, tgt, wsq, x, q_ref, w_reg):
+        return _normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg, ch.active)
+
+    def begin(x, kp, jac, t, polish, tgt):
+        """The LM state of a stage starting at x (kinematics kp, jac) on frame t: the polish, or
+        stage 1 (with the temporal pull on warm frames) -> (lm, keypoint cost, w_reg)."""
+        w_pull = jnp.where(t > 0, temporal_weight(kp[-1], tgt[-1], ch.w_q, cfg), 0.0)
+        w_reg = jnp.where(polish, w_p, w_pull)
+        wsq = jnp.where(polish, ch.wsq2, ch.wsq1)
+        cost, grad, jtj, kp_cost = equations(kp, jac, tgt, wsq, x, x, w_reg)
+        return lm_start(x, cost, grad, jtj, ch.lower, ch.upper, cfg.lm), kp_cost, w_reg
 
     def body(s: _Slots) -> _Slots:
         tgt = frame_targets(s.t)
-        iterating = s.mode < 2
+        limit = budget(s.t)
+        running = (s.mode < 2) & lm_running(s.lm, limit)
         picking = s.mode == 2
-        x_try = lm_propose(s.lm, lower, upper)
-        x_pick = limit_polish(s.x0, s.x1, s.lm.x, s.t > 0, cfg)
+        x_try = lm_propose(s.lm, ch.lower, ch.upper)
+        x_pick = limit_polish(s.x0, s.stage1.q, s.lm.x, s.t > 0, cfg)
         x_eval = jnp.where(picking, x_pick, x_try)
-        kp, jac = chain_forward(consts, x_eval, keypoints)
-        wsq = jnp.where(s.mode == 0, wsq1, wsq2)
-        eqs = _normal_equations(kp, jac, tgt, wsq, x_eval, s.q_ref, s.w_reg)[:3]
-        lm, accept = lm_update(s.lm, x_try, *eqs, lower, upper, cfg.lm)
-        accept = accept & iterating
-        s = s.replace(
-            lm=_select(iterating, lm, s.lm),
-            kp=jnp.where(accept, kp, s.kp),
-            jac=jnp.where(accept, jac, s.jac),
-        )
+        kp, jac = _kinematics(ch, x_eval)
+        wsq = jnp.where(s.mode == 0, ch.wsq1, ch.wsq2)
+        cost, grad, jtj, kp_cost = equations(kp, jac, tgt, wsq, x_eval, s.q_ref, s.w_reg)
+        lm, accept = lm_update(s.lm, x_try, cost, grad, jtj, ch.lower, ch.upper, cfg.lm)
+        accept = accept & running
+        lm = _select(running, lm, s.lm)
+        kp_x, jac_x = jnp.where(accept, kp, s.kp), jnp.where(accept, jac, s.jac)
+        kp_cost_x = jnp.where(accept, kp_cost, s.kp_cost)
+        # stage ends: stage 1 -> the polish (started below), the polish -> the pick
+        done1 = (s.mode == 0) & ~lm_running(lm, limit)
+        done2 = (s.mode == 1) & ~lm_running(lm, limit)
+        stage1 = _Pose(lm.x, kp_x, jac_x, _tip_error(kp_x, tgt), lm.converged, kp_cost_x)
+        stage1 = _select(done1, stage1, s.stage1)
+        it1 = jnp.where(done1, lm.it, s.it1)
         # pick: the (limited) polish where it brings the fingertip closer than stage 1 did
         e2 = _tip_error(kp, tgt)
-        use2 = e2 <= s.e1
-        cur = (
-            jnp.where(use2, x_pick, s.x1),
-            jnp.where(use2, kp, s.kp1),
-            jnp.where(use2, jac, s.jac1),
-            jnp.where(use2, e2, s.e1),
-            jnp.where(use2, s.lm.converged, s.conv1),
-            s.cost1,
-        )
+        polished = _Pose(x_pick, kp, jac, e2, s.lm.converged, s.stage1.cost)
+        cand = _select(e2 <= s.stage1.err, polished, s.stage1)
         it = s.it1 + s.lm.it
         # frame 0: keep the best start so far; after the last start, frame 0's result is it
         first = picking & (s.t == 0)
-        cost_c = jnp.where(jnp.isnan(s.cost1), jnp.inf, s.cost1)
-        best_c = jnp.where(jnp.isnan(s.bcost), jnp.inf, s.bcost)
-        better = first & ((s.k == 0) | (cost_c < best_c))
-        old = (s.bq, s.bkp, s.bjac, s.berr, s.bconv, s.bcost)
-        best = tuple(jnp.where(better, c, o) for c, o in zip(cur, old))
-        bit = jnp.where(first, jnp.where(s.k == 0, 0, s.bit) + it, s.bit)
-        s = s.replace(
-            bq=best[0], bkp=best[1], bjac=best[2], berr=best[3], bconv=best[4], bcost=best[5],
-            bit=bit,
-        )
+        better = first & ((s.k == 0) | (_finite_cost(cand.cost) < _finite_cost(s.best.cost)))
+        best = _select(better, cand, s.best)
+        it0 = jnp.where(first, jnp.where(s.k == 0, 0, s.it0) + it, s.it0)
         next_start = first & (s.k < s_num - 1)
         last = first & ~next_start
-        q, kp_q, jac_q, err_q, conv_q, cost_q = (
-            jnp.where(last, b_, c) for b_, c in zip(best, cur)
-        )
-        it_q = jnp.where(last, bit, it)
+        res = _select(last, best, cand)
         # a slot with nothing to emit writes to the spare row T (a plain scatter, in place)
         tw = jnp.where(picking & ~next_start, s.t, t_max)
-        s = s.replace(
-            out_f=s.out_f.at[:, tw, iota].set(jnp.concatenate([q, err_q[None], cost_q[None]])),
-            out_i=s.out_i.at[:, tw, iota].set(jnp.stack([it_q, conv_q.astype(jnp.int32)])),
-        )
+        row_f = jnp.concatenate([res.q, res.err[None], res.cost[None]])
+        row_i = jnp.stack([jnp.where(last, it0, it), res.conv.astype(jnp.int32)])
         # the next start of frame 0, or the next frame warm from this one
-        k_next = jnp.minimum(s.k + 1, s_num - 1)
-        x0 = jnp.where(next_start, jnp.take_along_axis(starts, k_next[None, None], 0)[0], q)
-        kp0 = jnp.where(next_start, jnp.take_along_axis(skp, k_next[None, None, None], 0)[0], kp_q)
-        jac0 = jnp.where(
-            next_start, jnp.take_along_axis(sjac, k_next[None, None, None, None], 0)[0], jac_q
+        k_next = jnp.where(next_start, jnp.minimum(s.k + 1, s_num - 1), s.k)
+        t_next = jnp.where(next_start, s.t, s.t + 1)
+        start = jax.tree.map(
+            lambda a: jnp.take_along_axis(a, k_next.reshape(1, *([1] * (a.ndim - 2)), p), 0)[0],
+            (starts, skp, sjac),
         )
-        s = s.replace(k=jnp.where(next_start, k_next, s.k))
-        s = start_frame(s, picking, x0, kp0, jac0, jnp.where(next_start, s.t, s.t + 1))
-        return advance(s)
+        warm = (res.q, res.kp, res.jac)
+        x0, kp0, jac0 = (jnp.where(next_start, a, b) for a, b in zip(start, warm))
+        # one set of normal equations for the stages that start: the polish (done1) at the
+        # stage-1 pose, stage 1 of the next start or frame (picking) at its start
+        t_new = jnp.where(picking, t_next, s.t)
+        lm_new, kp_cost_new, w_new = begin(
+            jnp.where(done1, lm.x, x0),
+            jnp.where(done1, kp_x, kp0),
+            jnp.where(done1, jac_x, jac0),
+            t_new,
+            done1,
+            jnp.where(done1, tgt, frame_targets(t_new)),
+        )
+        starting = done1 | picking
+        polish_mode = jnp.where(lm_running(lm_new, limit), 1, 2)
+        mode = jnp.where(done2, 2, s.mode)
+        mode = jnp.where(picking, jnp.where(t_next < t_max, 0, 3), mode)
+        return s.replace(
+            t=t_new,
+            k=k_next,
+            mode=jnp.where(done1, polish_mode, mode),
+            lm=_select(starting, lm_new, lm),
+            kp=jnp.where(starting, jnp.where(done1, kp_x, kp0), kp_x),
+            jac=jnp.where(starting, jnp.where(done1, jac_x, jac0), jac_x),
+            kp_cost=jnp.where(starting, kp_cost_new, kp_cost_x),
+            q_ref=jnp.where(starting, lm_new.x, s.q_ref),
+            w_reg=jnp.where(starting, w_new, s.w_reg),
+            x0=jnp.where(picking, x0, s.x0),
+            stage1=stage1,
+            it1=it1,
+            best=best,
+            it0=it0,
+            out_f=s.out_f.at[:, tw, iota].set(row_f),
+            out_i=s.out_i.at[:, tw, iota].set(row_i),
+        )
 
-    x_init, kp0, jac0 = starts[0], skp[0], sjac[0]
-    zeros = jnp.zeros(p, dtype)
-    blank_lm = lm_start(
-        x_init, zeros, jnp.zeros_like(x_init), jnp.zeros((n, n, p), dtype), lower, upper, cfg.lm
-    )
     izeros = jnp.zeros(p, jnp.int32)
+    blank = _Pose(
+        starts[0], skp[0], sjac[0], jnp.zeros(p, dtype), jnp.zeros(p, bool), jnp.zeros(p, dtype)
+    )
+    lm0, kp_cost0, w0 = begin(starts[0], skp[0], sjac[0], izeros, False, frame_targets(izeros))
     s = _Slots(
         t=izeros,
         k=izeros,
         mode=izeros,
-        lm=blank_lm,
-        kp=kp0,
-        jac=jac0,
-        q_ref=x_init,
-        w_reg=zeros,
-        x0=x_init,
-        x1=x_init,
-        kp1=kp0,
-        jac1=jac0,
-        e1=zeros,
-        conv1=jnp.zeros(p, bool),
+        lm=lm0,
+        kp=skp[0],
+        jac=sjac[0],
+        kp_cost=kp_cost0,
+        q_ref=starts[0],
+        w_reg=w0,
+        x0=starts[0],
+        stage1=blank,
         it1=izeros,
-        cost1=zeros,
-        bq=x_init,
-        bkp=kp0,
-        bjac=jac0,
-        berr=zeros,
-        bconv=jnp.zeros(p, bool),
-        bcost=zeros,
-        bit=izeros,
+        best=blank,
+        it0=izeros,
         out_f=jnp.zeros((n + 2, t_max + 1, p), dtype),
         out_i=jnp.zeros((2, t_max + 1, p), jnp.int32),
     )
-    s = advance(start_frame(s, jnp.ones(p, bool), x_init, kp0, jac0, izeros))
     return jax.lax.while_loop(lambda s: jnp.any(s.mode != 3), body, s)
-
-
-def _solve_group(hand, fingers: tuple[str, ...], targets, cfg: RetargetConfig):
-    """Fingers of one structure (the thumb, or the four 3-DoF fingers) of B sequences.
-
-    Args:
-        fingers: names in FINGERS, all with the same chain structure and stage weights.
-        targets: [B, T, G, C, 3] their palm-frame targets, m (G = len(fingers)).
-
-    Returns:
-        (q [G, n, T, B] rad, tip residual, converged, iterations, stage-1 cost: [G, T, B]).
-    """
-    b, t_max, g = targets.shape[:3]
-    dtype = targets.dtype
-    w_k, w_q = stage_weights(fingers[0], cfg)
-    keypoints = (1, 2, 3) if w_k > 0 else (3,)
-    stage1 = tuple(w_k if c < 3 else 1.0 for c in keypoints)
-    polish = tuple(0.0 if c < 3 else 1.0 for c in keypoints)
-    joints = np.array([FINGER_JOINTS[f] for f in fingers])  # [G, n]
-    n = joints.shape[1]
-    per = [chain_constants(hand, f) for f in fingers]
-    consts = jax.tree.map(lambda *xs: jnp.stack(xs, axis=-1).astype(dtype), *per)
-
-    def slots(x):  # [..., G] -> [..., G * B], slot = (finger, sequence)
-        return jnp.repeat(x, b, axis=-1)
-
-    tgt = targets[:, :, :, jnp.asarray(keypoints)].transpose(3, 4, 1, 2, 0)  # [K, 3, T, G, B]
-    tgt = tgt.reshape(*tgt.shape[:3], g * b)
-    lower = jnp.asarray(hand.lower, dtype)[joints.T]  # [n, G]
-    upper = jnp.asarray(hand.upper, dtype)[joints.T]
-    starts = box_starts(hand.lower, hand.upper, cfg.num_starts).astype(dtype)[:, joints]  # [S, G, n]
-    out = _solve_slots(
-        jax.tree.map(slots, consts),
-        tgt,
-        slots(jnp.moveaxis(starts, -1, 1)),
-        slots(lower),
-        slots(upper),
-        weights=(stage1, polish),
-        keypoints=keypoints,
-        w_q=w_q,
-        cfg=cfg,
-    )
-    f, i = out.out_f[:, :t_max], out.out_i[:, :t_max]
-    q = jnp.moveaxis(f[:n].reshape(n, t_max, g, b), 2, 0)
-    rest = (f[n], i[1].astype(bool), i[0], f[n + 1])
-    return (q, *(a.reshape(t_max, g, b).swapaxes(0, 1) for a in rest))
 
 
 def solve_sequences(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSolution:
@@ -668,20 +684,23 @@ def solve_sequences(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSol
         ``iterations`` summed over the starts). The result of a sequence does not depend on
         the others in the batch.
     """
-    b, t_max = targets.shape[:2]
-    q = jnp.zeros((b, t_max, NUM_HAND_JOINTS), targets.dtype)
-    per_finger = []
-    for group in (("thumb",), STACKED):
-        idx = [FINGERS.index(f) for f in group]
-        gq, *rest = _solve_group(hand, group, targets[:, :, idx], cfg)
-        for i, f in enumerate(group):
-            qf = jnp.moveaxis(gq[i], 0, -1).swapaxes(0, 1)  # [B, T, n]
-            q = q.at[:, :, jnp.asarray(FINGER_JOINTS[f])].set(qf)
-        per_finger.append(rest)
-    fields = [
-        jnp.concatenate([a, b_], axis=0).transpose(2, 1, 0) for a, b_ in zip(*per_finger)
-    ]  # [B, T, F]
-    return FrameSolution(q, *fields)
+    b, t_max, f = targets.shape[:3]
+    dtype = targets.dtype
+    ch, joints = batch_chains(hand, b, cfg, dtype)
+    n = joints.shape[1]
+    tgt = targets[:, :, :, jnp.asarray(KEYPOINTS_EVALUATED)].transpose(3, 4, 1, 2, 0)
+    tgt = tgt.reshape(*tgt.shape[:3], f * b)  # [K, 3, T, F * B]
+    starts = box_starts(hand.lower, hand.upper, cfg.num_starts).astype(dtype)  # [S, J]
+    starts = jnp.where(joints >= 0, starts[:, joints], 0.0)  # [S, F, n]
+    out = _solve_slots(ch, tgt, jnp.repeat(jnp.moveaxis(starts, 1, -1), b, axis=-1), cfg)
+    res = out.out_f[:, :t_max].reshape(n + 2, t_max, f, b)
+    ints = out.out_i[:, :t_max].reshape(2, t_max, f, b)
+    q = jnp.zeros((b, t_max, NUM_HAND_JOINTS), dtype)
+    for i, finger in enumerate(FINGERS):
+        own = FINGER_JOINTS[finger]
+        q = q.at[:, :, jnp.asarray(own)].set(res[: len(own), :, i].transpose(2, 1, 0))
+    per_finger = (res[n], ints[1].astype(bool), ints[0], res[n + 1])
+    return FrameSolution(q, *(a.transpose(2, 0, 1) for a in per_finger))
 
 
 def solve_sequence(hand, targets: jnp.ndarray, cfg: RetargetConfig) -> FrameSolution:
