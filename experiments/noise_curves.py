@@ -34,6 +34,7 @@ from pathlib import Path
 
 import jax
 
+from dexjax import schema as S
 from dexjax.configs import UsageError, add_dataclass_args, dataclass_from_args, to_dict
 from dexjax.evaluate.backends import BACKENDS, EvalConfig
 from dexjax.evaluate.curves import (BREAK_RULE, CURVE_COMPONENTS, SCALES, break_scale,
@@ -44,9 +45,8 @@ from dexjax.results import ResultsDir, input_hashes, savefig
 
 DEFAULT_EPISODES = {"mjx": 256, "c": 16}
 """Episodes per level when NoiseCurvesConfig.episodes is 0, per backend."""
-TABLE_COLUMNS = ("policy", "component", "noise", "episodes", "nan_episodes", "final_dist_m",
-                 "final_dist_m_lo", "final_dist_m_hi", "success_rate", "success_rate_lo",
-                 "success_rate_hi", "lifted_rate", "lifted_rate_lo", "lifted_rate_hi")
+TABLE_COLUMNS = tuple(c for c in S.CURVES_TABLE.columns if c != S.HEAD)
+"""The columns of the curves table printed at the end."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,24 +130,23 @@ def curve_breaks(agg: list[dict], components: tuple[str, ...]) -> dict[str, dict
     """{policy: {component: break scale or None}} (BREAK_RULE) from the curves table (clean
     level once, as ``aggregate`` wrote it)."""
     rows = with_clean_points(agg)
-    return {n: {c: break_scale([r for r in rows if r["policy"] == n and r["component"] == c])
+    return {n: {c: break_scale([r for r in rows if r[S.POLICY] == n and r[S.COMPONENT] == c])
                 for c in components}
-            for n in dict.fromkeys(r["policy"] for r in rows)}
+            for n in dict.fromkeys(r[S.POLICY] for r in rows)}
 
 
 def break_lines(agg: list[dict], breaks: dict[str, dict]) -> dict[str, str]:
     """Per policy, one line: where its "all" curve breaks, then where each component alone
     does (``curve_breaks``), with the clean success rate the rule compares with."""
-    top = max(r["noise"] for r in agg)
+    top = max(r[S.NOISE] for r in agg)
     text = lambda s: f"does not break up to {top:g}x" if s is None else f"breaks at {s:g}x"
     lines = {}
     for name, where in breaks.items():
-        row = next(r for r in agg if r["policy"] == name and r["noise"] == 0)
-        clean = row["success_rate"]
-        if not row["success_rate_lo"] > 0:
-            lines[name] = (f"{name}: clean success {clean:.2f} (95% CI {row['success_rate_lo']:.2f}"
-                           f" .. {row['success_rate_hi']:.2f}) is not distinguishable from none: "
-                           "cannot break by this rule")
+        row = next(r for r in agg if r[S.POLICY] == name and r[S.NOISE] == 0)
+        clean, lo, hi = row[S.SUCCESS_RATE], row[S.SUCCESS_RATE_LO], row[S.SUCCESS_RATE_HI]
+        if not lo > 0:
+            lines[name] = (f"{name}: clean success {clean:.2f} (95% CI {lo:.2f} .. {hi:.2f}) is "
+                           "not distinguishable from none: cannot break by this rule")
             continue
         parts = [f"all components {text(where['all'])}"] if "all" in where else []
         parts += [f"{c} alone {text(s)}" for c, s in where.items() if c != "all"]
@@ -165,14 +164,14 @@ def plot_curves(agg: list[dict], path: Path) -> Path:
     from dexjax.analysis.plots import error_curves
 
     rows = with_clean_points(agg)
-    comps = list(dict.fromkeys(r["component"] for r in rows))
+    comps = list(dict.fromkeys(r[S.COMPONENT] for r in rows))
     fig, axes = plt.subplots(2, len(comps), figsize=(4.2 * len(comps), 7.5), sharey="row",
                              squeeze=False)
     for j, comp in enumerate(comps):
-        mine = [r for r in rows if r["component"] == comp]
-        for i, value in enumerate(("final_dist_m", "success_rate")):
-            ax = error_curves(mine, "noise", value, group=("policy",), ax=axes[i, j],
-                              band=(f"{value}_lo", f"{value}_hi"))
+        mine = [r for r in rows if r[S.COMPONENT] == comp]
+        for i, value in enumerate((S.FINAL_DIST, S.SUCCESS_RATE)):
+            ax = error_curves(mine, S.NOISE, value, group=(S.POLICY,), ax=axes[i, j],
+                              band=S.interval(value))
             ax.set_title(f"{comp} noise: {value} (95% CI)", fontsize=10)
             ax.set_xlabel("noise (x the paper's sigmas)")
     fig.tight_layout()
@@ -195,19 +194,19 @@ def run(cfg: NoiseCurvesConfig, dirs: list[Path], out: Path, demos: str = "",
     rows, timings = [], {}
     for name, head, policy, task in zip(names, heads, policies, tasks):
         t0, mjx_t = time.perf_counter(), {}
-        rows += [{"policy": name, **r} for r in evaluate_levels(
+        rows += [{S.POLICY: name, **r} for r in evaluate_levels(
             policy, task, ev, levels, timings=mjx_t, progress_desc=f"noise curves {name}",
-            head=head)]
+            **{S.HEAD: head})]
         timings[name] = {"seconds": time.perf_counter() - t0, **mjx_t,
                          "episodes": len(levels) * cfg.episodes_per_level}
-    agg = aggregate(rows, by=("policy", "head", "component", "noise"))
+    agg = aggregate(rows, by=(S.POLICY, S.HEAD, S.COMPONENT, S.NOISE))
     breaks = curve_breaks(agg, cfg.components)
     lines = break_lines(agg, breaks)
     rd = ResultsDir(out)
     rd.write_config(cfg, study="noise_curves", episodes_per_level=cfg.episodes_per_level,
                     policies=[str(d) for d in dirs], levels=levels, break_rule=BREAK_RULE)
-    rd.write_table("episodes", rows)
-    rd.write_table("curves", agg)
+    rd.write_table(S.EPISODES_TABLE.name, rows)
+    rd.write_table(S.CURVES_TABLE.name, agg)
     plot_curves(agg, rd.figure_path("noise_curves"))
     summary = {
         "break_rule": BREAK_RULE,

@@ -17,6 +17,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from dexjax import schema as S
 from dexjax.configs import add_dataclass_args, dataclass_from_args
 from dexjax.evaluate.metrics import aggregate, format_table, reduction_ci
 from dexjax.pipeline import (HEADS, QuickstartConfig, prepare, quickstart_config, shard_jobs,
@@ -67,19 +68,20 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
     for seed, head in shard_jobs([(s, h) for s in cfg.seeds for h in HEADS], shard):
         rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.eval_every,
                                    cfg.noise_levels, out / f"policy_{head}_seed{seed}",
-                                   demos=demos, num_demos=cfg.num_demos)
+                                   demos=demos, **{S.NUM_DEMOS: cfg.num_demos})
     if shard:
         return None
     rd = ResultsDir(out)
     rd.write_config(cfg, study="noise_robustness", pipeline=str(pipeline or out / "pipeline"))
-    agg = aggregate(rows, by=("head", "epoch", "noise"))
-    rd.write_table("episodes", rows)
-    rd.write_table("aggregate", agg)
+    agg = aggregate(rows, by=(S.HEAD, S.EPOCH, S.NOISE))
+    rd.write_table(S.EPISODES_TABLE.name, rows)
+    rd.write_table(S.AGGREGATE_TABLE.name, agg)
     summary = {}
     for noise in cfg.noise_levels:
-        final = [r for r in rows if r["epoch"] == cfg.epochs and r["noise"] == noise and not r["nan"]]
-        lat = [r["final_dist_m"] for r in final if r["head"] == "latent"]
-        dirc = [r["final_dist_m"] for r in final if r["head"] == "direct"]
+        final = [r for r in rows
+                 if r[S.EPOCH] == cfg.epochs and r[S.NOISE] == noise and not r[S.NAN]]
+        lat = [r[S.FINAL_DIST] for r in final if r[S.HEAD] == "latent"]
+        dirc = [r[S.FINAL_DIST] for r in final if r[S.HEAD] == "direct"]
         red, lo, hi = reduction_ci(lat, dirc)
         summary[f"reduction_pct_noise{noise:g}"] = {"mean": red, "lo": lo, "hi": hi,
                                                     "latent_episodes": len(lat),
@@ -94,8 +96,8 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
 def _plot(agg: list[dict], path: Path) -> None:
     from dexjax.analysis.plots import error_vs_epochs
 
-    ax = error_vs_epochs(agg, value="final_dist_m", group=("head", "noise"),
-                         band=("final_dist_m_lo", "final_dist_m_hi"))
+    ax = error_vs_epochs(agg, value=S.FINAL_DIST, group=(S.HEAD, S.NOISE),
+                         band=(S.FINAL_DIST_LO, S.FINAL_DIST_HI))
     ax.figure.savefig(path, dpi=120, bbox_inches="tight")
 
 

@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from dexjax import schema as S
 from dexjax.configs import add_dataclass_args, dataclass_from_args
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.pipeline import (HEADS, QuickstartConfig, prepare, quickstart_config, shard_jobs,
@@ -56,18 +57,18 @@ def run(cfg: NumDemosConfig, out: Path, pipeline: Path | None = None,
     for k, seed, head in shard_jobs(jobs, shard):
         rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.epochs,
                                    cfg.noise_levels, out / f"policy_{head}_k{k}_seed{seed}",
-                                   demos=prep.demos[:k], num_demos=k)
+                                   demos=prep.demos[:k], **{S.NUM_DEMOS: k})
     if shard:
         return None
     rd = ResultsDir(out)
     rd.write_config(cfg, study="num_demos", pipeline=str(pipeline or out / "pipeline"))
-    agg = aggregate(rows, by=("head", "num_demos", "noise"))
-    rd.write_table("episodes", rows)
-    rd.write_table("aggregate", agg)
+    agg = aggregate(rows, by=(S.HEAD, S.NUM_DEMOS, S.NOISE))
+    rd.write_table(S.EPISODES_TABLE.name, rows)
+    rd.write_table(S.AGGREGATE_TABLE.name, agg)
     from dexjax.analysis.plots import error_vs_num_demos
 
-    ax = error_vs_num_demos(agg, value="final_dist_m", group=("head", "noise"),
-                            band=("final_dist_m_lo", "final_dist_m_hi"))
+    ax = error_vs_num_demos(agg, value=S.FINAL_DIST, group=(S.HEAD, S.NOISE),
+                            band=(S.FINAL_DIST_LO, S.FINAL_DIST_HI))
     ax.figure.savefig(rd.figure_path("error_vs_num_demos"), dpi=120, bbox_inches="tight")
     print(format_table(agg))
     return agg

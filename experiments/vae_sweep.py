@@ -21,6 +21,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.configs import add_dataclass_args, dataclass_from_args
 from dexjax.parallel import map_sharded
 from dexjax.models.vae import VAEConfig
@@ -83,30 +84,28 @@ def train_seeds(
     timings: dict = {}
     _, metrics = map_sharded(lambda d, key: train(key, d), (np.asarray(keys),), shared_args=(data,),
                              timings=timings)
-    return metrics, {"compile_s": timings["compile_s"], "train_s": timings["run_s"]}
+    return metrics, {S.COMPILE_S: timings["compile_s"], S.TRAIN_S: timings["run_s"]}
 
 
 def rows_of(
     cfg: VAEConfig, seeds: tuple[int, ...], metrics: dict, timing: dict, num_train_windows: int
 ) -> list[dict[str, Any]]:
-    """One table row per seed."""
+    """One table row per seed (dexjax.schema.SWEEP_TABLE)."""
     rows = []
     for i, seed in enumerate(seeds):
-        row = dict(
-            latent_dim=cfg.latent_dim,
-            chunk_len=cfg.chunk_len,
-            seed=seed,
-            compression=cfg.latent_dim / (cfg.chunk_len * cfg.action_dim),
-            train_windows=num_train_windows,
-        )
-        row.update({k: float(v[i]) for k, v in metrics["val"].items()})
-        row["final_train_loss"] = float(np.mean(metrics["train"]["loss"][i, -10:]))
-        row.update(
-            seeds_in_program=len(seeds),
-            compile_s=timing["compile_s"],
-            train_s=timing["train_s"],
-            train_s_per_seed=timing["train_s"] / len(seeds),
-        )
+        row = {
+            S.LATENT_DIM: cfg.latent_dim,
+            S.CHUNK_LEN: cfg.chunk_len,
+            S.SEED: seed,
+            S.COMPRESSION: cfg.latent_dim / (cfg.chunk_len * cfg.action_dim),
+            S.TRAIN_WINDOWS: num_train_windows,
+            **{S.VAE_METRICS_TABLE.column(k): float(v[i]) for k, v in metrics["val"].items()},
+            S.FINAL_TRAIN_LOSS: float(np.mean(metrics["train"][S.LOSS][i, -10:])),
+            S.SEEDS_IN_PROGRAM: len(seeds),
+            S.COMPILE_S: timing[S.COMPILE_S],
+            S.TRAIN_S: timing[S.TRAIN_S],
+            S.TRAIN_S_PER_SEED: timing[S.TRAIN_S] / len(seeds),
+        }
         rows.append(row)
     return rows
 
@@ -114,7 +113,7 @@ def rows_of(
 def plot_heatmaps(
     rows: list[dict],
     path: str | Path,
-    metrics: tuple[str, ...] = ("val_joint_rad", "val_wrist_mm", "val_kl"),
+    metrics: tuple[str, ...] = (S.VAL_JOINT_RAD, S.VAL_WRIST_MM, S.VAL_KL),
 ) -> Path:
     """Heatmaps (latent dim x chunk length) of seed-mean validation metrics, values written in."""
     import matplotlib
@@ -122,24 +121,24 @@ def plot_heatmaps(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ds = sorted({r["latent_dim"] for r in rows})
-    ns = sorted({r["chunk_len"] for r in rows})
+    ds = sorted({r[S.LATENT_DIM] for r in rows})
+    ns = sorted({r[S.CHUNK_LEN] for r in rows})
     labels = {
-        "val_joint_rad": "joint error (rad)",
-        "val_wrist_mm": "wrist position error (mm)",
-        "val_kl": "KL (nats / chunk)",
-        "val_rot_deg": "wrist rotation error (deg)",
+        S.VAL_JOINT_RAD: "joint error (rad)",
+        S.VAL_WRIST_MM: "wrist position error (mm)",
+        S.VAL_KL: "KL (nats / chunk)",
+        S.VAL_ROT_DEG: "wrist rotation error (deg)",
     }
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 3.8), squeeze=False)
     for ax, m in zip(axes[0], metrics):
         grid = np.full((len(ds), len(ns)), np.nan)
         for i, d in enumerate(ds):
             for j, n in enumerate(ns):
-                vals = [r[m] for r in rows if r["latent_dim"] == d and r["chunk_len"] == n]
+                vals = [r[m] for r in rows if r[S.LATENT_DIM] == d and r[S.CHUNK_LEN] == n]
                 if vals:
                     grid[i, j] = np.mean(vals)
         im = ax.imshow(
-            grid, origin="lower", cmap="viridis_r" if m != "val_kl" else "viridis", aspect="auto"
+            grid, origin="lower", cmap="viridis_r" if m != S.VAL_KL else "viridis", aspect="auto"
         )
         for i in range(len(ds)):
             for j in range(len(ns)):
@@ -184,24 +183,24 @@ def run_sweep(cfg: SweepConfig, show: bool = True) -> ResultsDir:
         metrics, timing = train_seeds(cell, cfg.train, data, cfg.seeds)
         new = rows_of(cell, cfg.seeds, metrics, timing, int(data.train_starts.shape[0]))
         rows.extend(new)
-        rd.write_table("sweep", rows)  # after every cell, so a long sweep can be watched
+        rd.write_table(S.SWEEP_TABLE.name, rows)  # after every cell, so a long sweep can be watched
         if show:
             r = new[0]
             print(
-                f"D={cell.latent_dim:3d} N={cell.chunk_len:3d}: joint {r['val_joint_rad']:.4f} rad"
-                f"  wrist {r['val_wrist_mm']:.2f} mm  KL {r['val_kl']:.2f}  "
-                f"train {timing['train_s']:.1f}s compile {timing['compile_s']:.1f}s",
+                f"D={cell.latent_dim:3d} N={cell.chunk_len:3d}: joint {r[S.VAL_JOINT_RAD]:.4f} "
+                f"rad  wrist {r[S.VAL_WRIST_MM]:.2f} mm  KL {r[S.VAL_KL]:.2f}  "
+                f"train {timing[S.TRAIN_S]:.1f}s compile {timing[S.COMPILE_S]:.1f}s",
                 flush=True,
             )
     plot_heatmaps(rows, rd.figure_path("heatmap"))
-    best = min(rows, key=lambda r: r["val_joint_rad"])
+    best = min(rows, key=lambda r: r[S.VAL_JOINT_RAD])
     rd.write_summary(
         {
             "cells": len(cfg.cells()),
             "seeds": len(cfg.seeds),
             "total_s": time.perf_counter() - t0,
-            "best_joint_rad": best["val_joint_rad"],
-            "best_cell": [best["latent_dim"], best["chunk_len"]],
+            "best_joint_rad": best[S.VAL_JOINT_RAD],
+            "best_cell": [best[S.LATENT_DIM], best[S.CHUNK_LEN]],
         }
     )
     return rd
