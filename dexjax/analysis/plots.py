@@ -64,7 +64,7 @@ def heatmap(
     annotate: bool = True,
     fmt: str = "{:.3g}",
     cmap: str = "viridis",
-    flag: str | None = "nan",
+    flag: str | None = S.NAN,
 ) -> Any:
     """Mean of ``value`` (over seeds) on a grid of ``y`` (rows) by ``x`` (columns).
 
@@ -119,7 +119,7 @@ def error_curves(
     group: Sequence[str] = (S.HEAD, S.NOISE),
     *,
     ax: Any = None,
-    flag: str | None = "nan",
+    flag: str | None = S.NAN,
     confidence: float = 0.95,
     n_resamples: int = 1000,
     seed: int = 0,

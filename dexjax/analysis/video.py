@@ -247,7 +247,7 @@ def episode_video(path: str | Path, env, rollout, caption: str,
     render = FrameRenderer(env.model, cfg) if own else render
     try:
         steps = replay_steps(env, rollout.actions, rollout.cube_pos, rollout.start,
-                             int(rollout.meta.get("seed", 0) or 0), render)
+                             int(rollout.meta.get(S.SEED, 0) or 0), render)
         write_mp4(path, (draw_caption(f, caption) for f, _, _ in steps), rollout.fps)
     finally:
         if own:
