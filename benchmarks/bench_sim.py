@@ -9,8 +9,9 @@ EnvConfig.substeps physics steps; rates are in physics steps/s (worlds x physics
 Accuracy: the final cube positions of the first worlds of the largest MJX batch against C
 MuJoCo replaying the same actions.
 
-The MJX programs of all batch sizes are compiled at once, one thread each (XLA compiles outside
-the GIL), then timed one after the other (best of --repeats).
+The MJX programs of all batch sizes are compiled concurrently, one thread each (XLA compiles
+outside the GIL), each as soon as it is traced, then timed one after the other (best of
+--repeats).
 
     python benchmarks/bench_sim.py                                        # CPU: small batches
     python benchmarks/bench_sim.py --steps 60 --c-steps 240               # GPU: 1 .. 8192
@@ -24,6 +25,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -33,8 +35,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_result
 
 
-def compile_parallel(lowered: list) -> list[tuple[object, float]]:
+def compile_parallel(lowered: Iterable) -> list[tuple[object, float]]:
     """Compile jax ``Lowered`` programs concurrently, one thread each (at most os.cpu_count()).
+
+    ``lowered`` may be a generator: each program is handed to a thread as soon as it is
+    yielded, so tracing the next one (Python, in this thread) overlaps the compiles already
+    running.
 
     Returns:
         [(compiled program, compile s)] in the order given (each time measured in its own
@@ -45,8 +51,9 @@ def compile_parallel(lowered: list) -> list[tuple[object, float]]:
         c = lo.compile()
         return c, time.perf_counter() - t0
 
-    with ThreadPoolExecutor(max(1, min(len(lowered), os.cpu_count() or 1))) as pool:
-        return list(pool.map(one, lowered))
+    with ThreadPoolExecutor(max(1, os.cpu_count() or 1)) as pool:
+        futures = [pool.submit(one, lo) for lo in lowered]
+        return [f.result() for f in futures]
 
 
 def _grasp_actions(cubes: np.ndarray, steps: int) -> np.ndarray:
@@ -103,7 +110,7 @@ def bench_mjx(batches: list[int], steps: int, repeats: int) -> tuple[dict, np.nd
 
     roll = jax.jit(jax.vmap(roll, in_axes=(None, 0, 0)))
     args = {b: (m, jax.tree.map(lambda x, b=b: x[:b], s_all), acts[:b]) for b in batches}
-    compiled = dict(zip(batches, compile_parallel([roll.lower(*args[b]) for b in batches])))
+    compiled = dict(zip(batches, compile_parallel(roll.lower(*args[b]) for b in batches)))
     out, final = {}, None
     for b in batches:
         fn, compile_s = compiled[b]

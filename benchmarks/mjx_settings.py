@@ -15,8 +15,8 @@ faster than the default (control steps/s, i.e. simulated time per second, so sub
 are combined and the combination is checked the same way.
 
     python benchmarks/mjx_settings.py --num-demos 3 --batch 3 --variants default iterations=3
-    python benchmarks/mjx_settings.py --demos DIR --batch 4096 --budget-s 200     # one GPU
-    JAX_ENABLE_X64=1 python benchmarks/mjx_settings.py --demos DIR --batch 4096 --variants default
+    python benchmarks/mjx_settings.py --demos DIR --batch 2048 --budget-s 210     # one GPU
+    JAX_ENABLE_X64=1 python benchmarks/mjx_settings.py --demos DIR --batch 2048 --variants default
 
 MJX runs in float32 unless JAX_ENABLE_X64=1 (then the model and state are float64: the last
 command gives float64's speed and verdicts, to set against the float32 default's).
@@ -69,14 +69,14 @@ CONTACT_EDITS = {"no_hand_table": _no_hand_table, "no_hand_self": _no_hand_self}
 
 DEFAULT_VARIANTS = (
     "default",
-    "iterations=4", "iterations=3", "iterations=2",
-    "ls_iterations=4", "ls_iterations=2",
-    "max_geom_pairs=12", "max_contact_points=32", "max_contact_points=24",
+    "iterations=4", "iterations=2", "ls_iterations=4",
+    "max_geom_pairs=12", "max_contact_points=24",
     "contacts=no_hand_table", "contacts=no_hand_self",
-    "solver=CG",
-    "substeps=6", "substeps=4",
+    "solver=CG", "substeps=4",
 )  # fmt: skip
-"""The study's variants, ``default`` first (the baseline every speed is compared with). The
+"""The study's variants, ``default`` first (the baseline every speed is compared with): ten, as
+tracing one takes ~10 s of Python (more levels: --variants, e.g. iterations=3 ls_iterations=2
+max_contact_points=32 substeps=6). The
 scene's caps (assets/scene.xml): max_geom_pairs 24 trims the capsule-box (25) and
 capsule-capsule (82) pair groups, max_contact_points 48 the 128 contacts the pairs could emit."""
 
@@ -246,9 +246,10 @@ def run_variant(v: Variant, cfg: EnvConfig, compiled, args: tuple, compile_s: fl
 
 def study(variants: list[Variant], demos: DemoSet, ref: dict, batch: int, budget_s: float,
           min_gain: float, t_start: float) -> tuple[list[dict], list[str]]:
-    """Every variant compiled at once (bench_sim.compile_parallel), then run one after the
-    other; then the combination of the kept faster ones (``combine``). A run that would end
-    after ``budget_s`` (measured from ``t_start``; estimated from the last run) is skipped.
+    """Every variant traced in turn, each compiled in its own thread as soon as it is traced
+    (bench_sim.compile_parallel), then run one after the other; then the combination of the
+    kept faster ones (``combine``). A trace or run that would end after ``budget_s`` (from
+    ``t_start``, estimated from the previous one) is skipped.
 
     Returns:
         (one row per variant run, names of the variants skipped).
@@ -256,12 +257,25 @@ def study(variants: list[Variant], demos: DemoSet, ref: dict, batch: int, budget
     from bench_sim import compile_parallel
 
     inputs = tiled_inputs(demos, batch)
-    lowered = [lower_variant(v, demos, inputs) for v in variants]
-    compiled = compile_parallel([lo for _, _, lo in lowered])
-    print(f"compiled {len(variants)} variants in parallel by "
-          f"{time.perf_counter() - t_start:.0f} s", flush=True)
-    rows, skipped = [], []
-    for v, (cfg, args, _), (fn, compile_s) in zip(variants, lowered, compiled):
+    lowered, skipped = [], []
+
+    def lower_all():
+        last = 0.0
+        for v in variants:
+            if lowered and time.perf_counter() - t_start + last > budget_s:
+                skipped.append(v.name)
+                continue
+            t0 = time.perf_counter()
+            cfg, args, lo = lower_variant(v, demos, inputs)
+            last = time.perf_counter() - t0
+            lowered.append((v, cfg, args, last))
+            yield lo
+
+    compiled = compile_parallel(lower_all())
+    print(f"traced {len(lowered)} variants ({sum(x[3] for x in lowered):.0f} s) and compiled "
+          f"them concurrently by {time.perf_counter() - t_start:.0f} s", flush=True)
+    rows = []
+    for (v, cfg, args, _), (fn, compile_s) in zip(lowered, compiled):
         if rows and time.perf_counter() - t_start + rows[-1]["run_s"] > budget_s:
             skipped.append(v.name)
             continue
@@ -271,7 +285,8 @@ def study(variants: list[Variant], demos: DemoSet, ref: dict, batch: int, budget
               f"kept {r['kept']}", flush=True)
     combo = combine(rows, min_gain)
     if combo is not None:
-        need = max(r["compile_s"] for r in rows) + max(r["run_s"] for r in rows)
+        need = (max(x[3] for x in lowered) + max(r["compile_s"] for r in rows)
+                + max(r["run_s"] for r in rows))
         if time.perf_counter() - t_start + need > budget_s:
             skipped.append(combo.name)
         else:
