@@ -9,6 +9,7 @@ its physics, not for the instrument.
 """
 
 import sys
+import time
 
 import mujoco
 import numpy as np
@@ -86,7 +87,7 @@ def test_default_settings_keep_the_demos_verdicts(tmp_path):
     records = read_index(tmp_path)["demos"]
     assert ref["passed"].tolist() == [r["passed"] for r in records]  # the validation's verdicts
     (row,), skipped = S.study([S.Variant("default")], demos, ref, batch=4, budget_s=float("inf"),
-                              min_gain=0.0, t_start=0.0)
+                              min_gain=0.0, t_start=time.perf_counter())
     assert not skipped
     assert row["kept"], row["changed"]
     assert row["passed"] == int(ref["passed"].sum())
