@@ -103,7 +103,7 @@ def quickstart_config(scale: str = "default", **changes) -> QuickstartConfig:
     }
     n_seq, vae_steps, hidden, n_demos, epochs, batch, episodes, width = presets[scale]
     base = QuickstartConfig()
-    pol = PolicyConfig(d_model=width, ff=4 * width)
+    pol = PolicyConfig(d_model=width, ff=4 * width, anchor_offset=True)
     cfg = dataclasses.replace(
         base,
         scale=scale,

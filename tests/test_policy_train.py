@@ -286,9 +286,9 @@ def test_vae_mismatch():
 
 def test_latent_head_with_the_anchor_offset(setup):
     """PolicyConfig.anchor_offset: the latent head predicts z and 6 more numbers; a zero offset
-    decodes as the plain decoder does, a pure move shifts every decoded wrist position by
-    exactly 1 cm per unit (physical units) and leaves joints and rotations; it needs the anchor
-    frame."""
+    decodes as the plain decoder does (its rotation made a proper rot6d), a pure move shifts every decoded wrist position by
+    exactly 1 cm per unit (physical units) and leaves joints and rotations; only the latent
+    head in the anchor frame uses it."""
     _, vparams, norm, data = setup
     pc = dataclasses.replace(POLICY, anchor_offset=True)
     params = tp.init_state(tp.PolicyTrainConfig(policy=pc), jax.random.PRNGKey(0)).params
@@ -299,17 +299,25 @@ def test_latent_head_with_the_anchor_offset(setup):
     decode = tp.make_decoder(VAE, vparams, pc, norm)
     z = jax.random.normal(jax.random.PRNGKey(1), (4, VAE.latent_dim))
     plain = np.asarray(decode_fn(vparams, VAE)(z))
-    zero = np.asarray(decode(jnp.concatenate([z, jnp.zeros((4, 6))], -1)))
-    np.testing.assert_allclose(zero, plain, atol=1e-5)
+    zero = np.asarray(norm.actions_back(decode(jnp.concatenate([z, jnp.zeros((4, 6))], -1))))
+    base = np.asarray(norm.actions_back(jnp.asarray(plain)))
+    np.testing.assert_allclose(zero[..., :19], base[..., :19], atol=1e-5)
+    # the rotation comes out as a proper rot6d: Gram-Schmidt of the decoder's two columns
+    a, b = base[..., 19:22], base[..., 22:25]
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b - np.sum(a * b, -1, keepdims=True) * a
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    np.testing.assert_allclose(zero[..., 19:], np.concatenate([a, b], -1), atol=1e-5)
     move = jnp.concatenate([z, jnp.tile(jnp.array([1.0, -2.0, 0.5, 0, 0, 0]), (4, 1))], -1)
     moved = np.asarray(norm.actions_back(decode(move)))
-    base = np.asarray(norm.actions_back(jnp.asarray(plain)))
     np.testing.assert_allclose(moved[..., 16:19] - base[..., 16:19],
                                np.broadcast_to([0.01, -0.02, 0.005], base[..., 16:19].shape),
                                atol=1e-5)
     np.testing.assert_allclose(moved[..., :16], base[..., :16], atol=1e-5)
-    np.testing.assert_allclose(moved[..., 19:], base[..., 19:], atol=1e-5)
-    with pytest.raises(ValueError, match="anchor_offset"):
-        dataclasses.replace(POLICY, anchor_offset=True, chunk_frame="absolute")
+    np.testing.assert_allclose(moved[..., 19:], zero[..., 19:], atol=1e-5)
+    for no_offset in (dataclasses.replace(pc, chunk_frame="absolute"),
+                      dataclasses.replace(pc, head="direct"), dataclasses.replace(pc, anchor_offset=False)):
+        assert no_offset.latent_output_dim == VAE.latent_dim
+        assert tp.make_decoder(VAE, vparams, no_offset, norm)(z).shape == plain.shape
     with pytest.raises(ValueError, match="Normalizer"):
         tp.make_decoder(VAE, vparams, pc, None)

@@ -7,7 +7,7 @@ that ceiling before any policy is trained (``dexjax vae cover``, and the quickst
    targets are: on robot_state[k], the state sensed before action k), the latent that the decoder
    turns into the chunk best: a batched Adam descent on z through the frozen decoder, from the
    encoder's mean, on the tolerance-weighted loss of training (dexjax.spaces.loss_weights).
-   With PolicyConfig.anchor_offset the search also finds the offset of the chunk's start from
+   With PolicyConfig.uses_anchor_offset the search also finds the offset of the chunk's start from
    its anchor (dexjax.spaces.offset_chunk), as such a latent policy predicts it.
 2. Floor: the best-z chunk's error in physical units, per chunk (joints mean |error| rad, wrist
    Euclidean mm, wrist rotation deg, each averaged over the chunk's frames), median and p95 over
@@ -201,7 +201,7 @@ def replay_decoded(vae, cfg: CoverConfig, envs: Sequence, demos: Sequence) -> li
         anchors = jnp.asarray(buffers[:, pc.anchor_index], jnp.float32)
         world = jnp.asarray(np.stack([world_windows(pc, d, t) for d in demos]))
         z, _ = best_latents(vae, chunk_in_frame(world, anchors, pc.chunk_frame), cfg.steps,
-                            cfg.lr, cfg.tolerances, pc.anchor_offset)
+                            cfg.lr, cfg.tolerances, pc.uses_anchor_offset)
         return np.asarray(chunk_to_world(decode_chunks(vae, z), anchors, pc.chunk_frame))
 
     rollout_python_batch(pc, plan, list(envs), steps)
@@ -242,7 +242,7 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
 
     def search(chunks):
         zs = [best_latents(vae, chunks[i:i + cfg.batch], cfg.steps, cfg.lr, cfg.tolerances,
-                           pc.anchor_offset)
+                           pc.uses_anchor_offset)
               for i in range(0, len(chunks), cfg.batch)]
         return jnp.concatenate([z for z, _ in zs]), jnp.concatenate([z0 for _, z0 in zs])
 
@@ -266,7 +266,7 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
         "coverage": cov,
         "settings": {"chunks": int(len(chunks)), "steps": cfg.steps, "lr": cfg.lr,
                      "chunk_frame": pc.chunk_frame, "past_len": pc.past_len, "shift": pc.shift,
-                     "execute": pc.execute, "anchor_offset": pc.anchor_offset},
+                     "execute": pc.execute, "anchor_offset": pc.uses_anchor_offset},
     }
 
 

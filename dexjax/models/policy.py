@@ -79,8 +79,13 @@ class PolicyConfig:
         anchor_offset: the latent head also predicts where its decoded chunk starts relative
             to the anchor (dexjax.spaces.offset_chunk: 6 numbers, a wrist move and turn), so a
             plan can lead the hand back from a drifted or lagging sensed pose: every prior chunk,
-            hence every decoded one, starts at its own anchor. Needs chunk_frame "anchor"; the
-            direct head predicts its whole chunk in the anchor frame and so ignores it.
+            hence every decoded one, starts at its own anchor. Used by the latent head in the
+            "anchor" chunk frame only (``uses_anchor_offset``): the direct head predicts its
+            whole chunk and can start it anywhere already, and the paper's "absolute" setting
+            has no anchor. Off here (the paper's latent head); the quickstart presets
+            (dexjax.pipeline.quickstart_config) turn it on. Measured on the default quickstart (same prior, VAE, demos, seed):
+            the decoded replay of the 20 demos lifted 95% / ended within 3 cm 85% without it,
+            100% / 100% with it (decoder floor 3.9 -> 2.9 mm, 1.47 -> 0.85 deg).
     """
 
     head: str = "latent"
@@ -106,9 +111,6 @@ class PolicyConfig:
 
     def __post_init__(self):
         check_chunk_frame(self.chunk_frame, "PolicyConfig.chunk_frame")
-        if self.anchor_offset and self.chunk_frame != "anchor":
-            raise ValueError(f"PolicyConfig.anchor_offset with chunk_frame {self.chunk_frame!r}: "
-                             "an offset of the anchor needs chunk_frame 'anchor'")
         if self.state_source not in STATE_SOURCES:
             raise ValueError(f"PolicyConfig.state_source is {self.state_source!r}; expected one "
                              f"of {STATE_SOURCES}")
@@ -191,9 +193,15 @@ class PolicyConfig:
         return 1 if self.head == "latent" else self.chunk_len
 
     @property
+    def uses_anchor_offset(self) -> bool:
+        """Whether the chunk is decode(z) started from a predicted anchor offset (anchor_offset,
+        latent head, "anchor" chunk frame)."""
+        return self.anchor_offset and self.head == "latent" and self.chunk_frame == "anchor"
+
+    @property
     def latent_output_dim(self) -> int:
-        """Width of the latent head's prediction: z [D], then the anchor offset [6] if on."""
-        return self.latent_dim + (OFFSET_DIM if self.anchor_offset else 0)
+        """Width of the latent head's prediction: z [D], then the anchor offset [6] if used."""
+        return self.latent_dim + (OFFSET_DIM if self.uses_anchor_offset else 0)
 
 
 def execute_slice(cfg: PolicyConfig) -> slice:

@@ -454,7 +454,7 @@ def make_decoder(vae_cfg, vae_params, cfg: PolicyConfig | None = None,
     """The latent head's prediction -> its chunk tau [B, N, A] (normalised), through the frozen
     VAE decoder; None without a VAE.
 
-    Without ``cfg.anchor_offset`` the prediction is z [B, D] and tau the decoded z. With it, the
+    Without ``cfg.uses_anchor_offset`` the prediction is z [B, D] and tau the decoded z. With it, the
     prediction is [B, D + 6]: z, then the anchor offset (dexjax.spaces.offset_chunk), applied in
     physical units (``norm``'s chunk statistics), so tau is decode(z) started from the offset."""
     if vae_cfg is None:
@@ -462,7 +462,7 @@ def make_decoder(vae_cfg, vae_params, cfg: PolicyConfig | None = None,
     from dexjax.models.vae import decode_fn
 
     decode_z = decode_fn(jax.lax.stop_gradient(vae_params), vae_cfg)
-    if cfg is None or not cfg.anchor_offset:
+    if cfg is None or not cfg.uses_anchor_offset:
         return decode_z
     if norm is None:
         raise ValueError("make_decoder: the anchor offset needs the Normalizer (norm=None given)")
