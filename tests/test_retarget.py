@@ -127,8 +127,8 @@ def test_chain_jacobian_matches_fk_and_central_differences(hand, finger):
 
 def test_batch_chains_give_each_fingers_keypoints_and_jacobian(hand):
     # The sequence solver runs all five fingers in the thumb's chain structure (the 3-DoF
-    # fingers' coupled DIP through a placeholder joint): its keypoints against finger_forward,
-    # its Jacobian against central differences of finger_forward; the placeholder's column is 0.
+    # fingers' coupled DIP through a padding joint): its keypoints against finger_forward,
+    # its Jacobian against central differences of finger_forward; the padding joint's column is 0.
     chains, joints = batch_chains(hand, 1, CFG, jnp.float32)
     rng = np.random.default_rng(2)
     lo, hi = np.asarray(hand.lower), np.asarray(hand.upper)

@@ -33,7 +33,7 @@ runs through its frames at its own pace, all 5 B slots in one ``lax.while_loop``
 on a trailing axis, so that every operation is elementwise (structure of arrays;
 dexjax.retarget.chain's closed-form kinematics, dexjax.ik's LM step functions). The 3-DoF fingers
 take the thumb's structure (``batch_chains``: their coupled DIP hinge driven through a fixed
-placeholder joint), so one loop body serves all five fingers: one loop over 5 B slots replaces a
+padding joint), so one loop body serves all five fingers: one loop over 5 B slots replaces a
 thumb loop and a finger loop run one after the other (on a CPU an iteration over a few dozen slots
 costs little more than over a few), and one body compiles faster. Each loop iteration evaluates
 each slot's kinematics once; a slot that finishes a stage or a frame goes on with the next one in
@@ -316,10 +316,10 @@ class _Chains:
     Attributes:
         consts: ChainConstants [P]; every chain's hinge s is driven by joint s.
         tie: [P] bool, the last hinge follows joint 2 (a coupled DIP: its chain input is q[2],
-            and joint 3 is a placeholder fixed at 0 whose Jacobian column is 0).
-        active: [n, P] 1 for a real joint, 0 for the placeholder (it gets no joint pull, so it
+            and joint 3 is a padding joint fixed at 0 whose Jacobian column is 0).
+        active: [n, P] 1 for a real joint, 0 for the padding joint (it gets no joint pull, so it
             does not enter the damping's ``max(diag(J^T J))``).
-        lower, upper: [n, P] joint limits, rad (0 and 0 for the placeholder).
+        lower, upper: [n, P] joint limits, rad (0 and 0 for the padding joint).
         wsq1, wsq2: [K, P] squared weights of the evaluated keypoints in stage 1 and the polish.
         w_q: [P] the stage-1 temporal pull of warm frames, m/rad.
     """
@@ -342,8 +342,8 @@ def batch_chains(hand, num: int, cfg: RetargetConfig, dtype) -> tuple[_Chains, n
     """The five fingers of ``num`` sequences as one batch of chains in the thumb's structure.
 
     The 3-DoF fingers' last hinge (DIP) follows their joint 2 (PIP); written as a chain driven by
-    a fourth, placeholder joint whose input is replaced by joint 2 (``_kinematics``), every finger
-    has the thumb's structure, so all five share one loop body. The placeholder is fixed at 0
+    a fourth, padding joint whose input is replaced by joint 2 (``_kinematics``), every finger
+    has the thumb's structure, so all five share one loop body. The padding joint is fixed at 0
     (bounds 0, 0), its Jacobian column and pull are 0: the LM steps of the real joints are those of
     the 3-joint problem (the appended zero row and column leave the Cholesky factor of the others
     unchanged), and its keypoint weights of 0 make the fingers' extra keypoints cost nothing.
@@ -353,7 +353,7 @@ def batch_chains(hand, num: int, cfg: RetargetConfig, dtype) -> tuple[_Chains, n
 
     Returns:
         (_Chains with P = F * B, slot ``f * B + b`` = finger f of sequence b; joints [F, n], the
-        index among the 16 joints of each finger's chain joint, -1 for the placeholder).
+        index among the 16 joints of each finger's chain joint, -1 for the padding joint).
 
     Raises:
         ValueError: if a finger's chain is neither structured like the thumb's nor like it with
