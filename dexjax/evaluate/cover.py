@@ -54,14 +54,18 @@ class CoverConfig:
     Attributes:
         policy: the chunking of Algorithm 1 used by the replay (L, n, H; its chunk_len and
             chunk_frame must be the VAE's).
-        steps: Adam steps of the best-z search.
+        steps: Adam steps of the best-z search. 100 suffice: on the default quickstart's VAE
+            and demos (1,605 chunks, lr 0.05, with the anchor offset) the floor's medians after
+            100, 150, 300 and 600 steps were 0.0253 / 0.0253 / 0.0252 / 0.0250 rad, 2.87 / 2.86
+            / 2.87 / 2.86 mm and 0.853 / 0.851 / 0.853 / 0.855 deg (p95 within 1% too), and the
+            search is most of the cover's time (it runs again at every plan of the replay).
         lr: Adam learning rate on z (normalised latent units).
         tolerances: the weights of the search's loss (as in training; None = plain MSE).
         batch: chunks per optimiser batch (bounds memory).
     """
 
     policy: PolicyConfig = PolicyConfig()
-    steps: int = 300
+    steps: int = 100
     lr: float = 0.05
     tolerances: Tolerances | None = Tolerances()
     batch: int = 8192
@@ -75,7 +79,7 @@ class CoverConfig:
             raise ValueError(f"CoverConfig.lr is {self.lr!r}; expected > 0")
 
 
-def best_latents(vae, chunks: jax.Array, steps: int = 300, lr: float = 0.05,
+def best_latents(vae, chunks: jax.Array, steps: int = 100, lr: float = 0.05,
                  tolerances: Tolerances | None = Tolerances(),
                  anchor_offset: bool = False) -> tuple[jax.Array, jax.Array]:
     """The latent whose decoding best matches each chunk, by batched Adam through the frozen
