@@ -15,6 +15,7 @@ import numpy as np
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import scripted as S
+import scripted_replay as replay
 
 CFG = S.ScriptedGraspConfig()
 T = CFG.num_frames
@@ -59,8 +60,8 @@ def run_batch():
     starts = np.concatenate([np.tile(REST, (N_RANDOM, 1)), cube_starts(N_GRASP, seed=2)])
     grasp = np.asarray(jax.vmap(S.scripted_grasp)(jnp.asarray(starts[N_RANDOM:])))
     actions = np.concatenate([random_actions(m, N_RANDOM, seed=0), grasp])
-    mx, rollout = S.make_rollout_mjx(m)
-    d0 = S.initial_states_mjx(m, actions[:, 0], starts)
+    mx, rollout = replay.make_rollout_mjx(m)
+    d0 = replay.initial_states_mjx(m, actions[:, 0], starts)
     cube, qpos = jax.jit(jax.vmap(rollout, in_axes=(None, 0, 0)))(
         mx, d0, jnp.asarray(actions, dtype=jnp.float32)
     )

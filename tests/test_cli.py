@@ -191,12 +191,12 @@ def no_work(monkeypatch):
     def work(*args, **kwargs):
         raise AssertionError("the work started")
 
-    import dexjax.hand.render
+    import dexjax.sim.render
     import dexjax.sim.demos
 
     monkeypatch.setattr(tp, "load_policy", work)
     monkeypatch.setattr(dexjax.sim.demos, "make_demos", work)
-    monkeypatch.setattr(dexjax.hand.render, "render_pose", work)
+    monkeypatch.setattr(dexjax.sim.render, "render_pose", work)
 
 
 @pytest.mark.parametrize("argv, message", [

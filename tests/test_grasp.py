@@ -12,6 +12,7 @@ from mjx_batch import CFG, N_GRASP, N_RANDOM, cube_starts, run_batch
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import scripted as S
+import scripted_replay as replay
 
 REST_Z = 0.05
 
@@ -54,7 +55,7 @@ def test_script_shape_jit_vmap_and_validation():
 def test_scripted_grasp_lifts_the_cube_in_c_mujoco():
     m = M.load_scene_mjmodel()
     for start in cube_starts(3, seed=1):
-        cube, _ = S.rollout_mujoco(m, np.asarray(S.scripted_grasp(start)), start)
+        cube, _ = replay.rollout_mujoco(m, np.asarray(S.scripted_grasp(start)), start)
         check_lift(cube, start)
 
 

@@ -9,6 +9,7 @@ from mujoco import mjx
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import scripted as S
+import scripted_replay as replay
 
 CUBE = REST
 
@@ -43,7 +44,7 @@ def test_weld_drives_the_palm_onto_the_mocap_pose(m):
     mocap pose (relpose identity), within the sag of the soft weld."""
     a = np.array(S.scripted_grasp(CUBE, CFG)[0])
     a[spaces.WRIST_POS] += [0.03, -0.02, 0.05]
-    d = S.initial_state_mujoco(m, np.asarray(S.scripted_grasp(CUBE, CFG)[0]), CUBE)
+    d = replay.initial_state_mujoco(m, np.asarray(S.scripted_grasp(CUBE, CFG)[0]), CUBE)
     d.mocap_pos[0] = a[spaces.WRIST_POS]
     mujoco.mj_step(m, d, nstep=480)
     np.testing.assert_allclose(d.body("palm").xpos, a[spaces.WRIST_POS], atol=1e-3)
@@ -54,7 +55,7 @@ def test_c_mujoco_500_steps_random_controls_no_nan(m):
     actions = random_actions(m, N_RANDOM, seed=0)
     n_frames = 63  # 63 frames x 8 substeps = 504 physics steps
     for b in range(N_RANDOM):
-        _, qpos = S.rollout_mujoco(m, actions[b, :n_frames], CUBE)
+        _, qpos = replay.rollout_mujoco(m, actions[b, :n_frames], CUBE)
         assert np.isfinite(qpos).all()
         assert np.abs(qpos).max() < 10.0
 
@@ -88,7 +89,7 @@ def test_mjx_agrees_with_c_mujoco_after_56_steps(m, mjx_run):
     hinge = np.setdiff1d(np.arange(m.nq), np.r_[pos, quat])
     frame = 6  # qpos after frame index 6 = 7 frames
     for b in range(N_RANDOM):
-        _, qpos_c = S.rollout_mujoco(m, actions[b, : frame + 1], CUBE)
+        _, qpos_c = replay.rollout_mujoco(m, actions[b, : frame + 1], CUBE)
         err = np.abs(qpos_mjx[b, frame] - qpos_c[frame])
         assert err[pos].max() < 1e-6, (b, err[pos].max())
         assert err[quat].max() < 2e-5, (b, err[quat].max())

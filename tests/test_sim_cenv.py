@@ -9,7 +9,8 @@ import pytest
 
 from dexjax.hand.model import load_scene_mjmodel
 from dexjax.sim.cenv import CEnv, quat_to_rot6d_np, rot6d_to_quat_np
-from dexjax.sim.scripted import ScriptedGraspConfig, rollout_mujoco, scripted_grasp
+from dexjax.sim.scripted import ScriptedGraspConfig, scripted_grasp
+from scripted_replay import rollout_mujoco
 from dexjax.sim.task import EnvConfig
 from dexjax.spaces import rot6d_to_quat
 
@@ -44,7 +45,8 @@ def test_reset_places_hand_and_cube(env):
 
 
 def test_replay_matches_the_scripted_reference_rollout(env):
-    """The env's action path (ctrl, mocap) equals scripted.rollout_mujoco, written separately."""
+    """The env's action path (ctrl, mocap) equals tests/scripted_replay.rollout_mujoco, written
+    separately."""
     cube = np.array([0.01, -0.01, 0.05])
     cfg = ScriptedGraspConfig(hold_s=0.5)
     actions = np.asarray(scripted_grasp(cube, cfg), float)

@@ -10,8 +10,7 @@ evaluation's config), noise_scale, seed, episode, success, final_distance_m. Dem
 (``dexjax.data.containers.Demo`` files of a demos run) are replayed the same way when no episode
 was kept.
 
-Rendering goes through ``dexjax.hand.render.render_rgb`` when the hand package provides it, else
-through ``mujoco.Renderer`` on the task scene.
+Rendering goes through ``dexjax.sim.render.render_rgb`` on the task scene.
 """
 
 from __future__ import annotations
@@ -192,14 +191,14 @@ def rollout_qpos(rollout: Rollout, steps: Sequence[int], env_cfg: Any = None) ->
 def make_renderer(width: int = 320, height: int = 240, env_cfg: Any = None,
                   camera: str = "front") -> Callable[[np.ndarray], np.ndarray]:
     """A function qpos [nq] -> image [height, width, 3] uint8 of the task scene, drawn with
-    ``dexjax.hand.render.render_rgb`` from the scene's ``camera``.
+    ``dexjax.sim.render.render_rgb`` from the scene's ``camera``.
 
     One frame is drawn here, so a machine without OpenGL fails now (``RenderUnavailable``; set
     MUJOCO_GL=egl or osmesa), not halfway through a strip.
     """
     import mujoco
 
-    from dexjax.hand.render import RenderConfig, render_rgb
+    from dexjax.sim.render import RenderConfig, render_rgb
     from dexjax.sim.task import EnvConfig, load_task_mjmodel
 
     model = load_task_mjmodel(env_cfg if env_cfg is not None else EnvConfig())

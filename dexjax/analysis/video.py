@@ -82,7 +82,7 @@ def video_unavailable(cfg: VideoConfig = VideoConfig()) -> str | None:
     """Why no video can be made here, in one line (what to install), or None when one can: the
     mp4 writer imports and an offscreen OpenGL context of cfg's size opens on the scene."""
     from dexjax.hand.model import load_scene_mjmodel
-    from dexjax.hand.render import RenderUnavailable
+    from dexjax.sim.render import RenderUnavailable
 
     try:
         check_video_writer()
@@ -96,14 +96,14 @@ class FrameRenderer:
     """Draws a C model's current state: ``renderer(data)`` -> [height, width, 3] uint8.
 
     The OpenGL context is made here, so a machine without OpenGL fails at once with
-    dexjax.hand.render.RenderUnavailable (one line: what to install), not halfway through a video.
+    dexjax.sim.render.RenderUnavailable (one line: what to install), not halfway through a video.
     ``close()`` (or ``with``) frees it.
     """
 
     def __init__(self, model, cfg: VideoConfig = VideoConfig()):
         import mujoco
 
-        from dexjax.hand.render import RenderUnavailable, gl_backend_in_use
+        from dexjax.sim.render import RenderUnavailable, gl_backend_in_use
 
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cfg.camera) < 0:
             names = [model.camera(i).name for i in range(model.ncam)]
@@ -282,7 +282,7 @@ def rollout_videos(rollouts: Sequence, out_dir: str | Path,
     """One captioned mp4 per rollout (``<out_dir>/<label>.mp4``, '/' in a label becoming '_'),
     each replayed in C MuJoCo on its task (``rollout.env_cfg``, default EnvConfig()).
 
-    Raises dexjax.hand.render.RenderUnavailable (one line: what to install) where no offscreen
+    Raises dexjax.sim.render.RenderUnavailable (one line: what to install) where no offscreen
     OpenGL context opens, RuntimeError where the mp4 writer is missing."""
     from dexjax.sim.cenv import CEnv
 

@@ -10,7 +10,7 @@ from dexjax.configs import dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from dexjax.hand.render import RenderConfig
+    from dexjax.sim.render import RenderConfig
 
     p = sub.add_parser(
         "render",
@@ -26,8 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dexjax.hand import render
-    from dexjax.hand.render import RenderConfig, RenderUnavailable
+    from dexjax.sim import render
+    from dexjax.sim.render import RenderConfig, RenderUnavailable
 
     try:
         cfg = dataclass_from_args(RenderConfig(), args)

@@ -1,4 +1,4 @@
-"""`dexjax render` and dexjax.hand.render: pictures where OpenGL works, a clear refusal where not."""
+"""`dexjax render` and dexjax.sim.render: pictures where OpenGL works, a clear refusal where not."""
 
 import os
 import subprocess
@@ -9,7 +9,7 @@ import pytest
 
 from dexjax import spaces
 from dexjax.hand import model as M
-from dexjax.hand import render as R
+from dexjax.sim import render as R
 from dexjax.sim import scripted as S
 
 

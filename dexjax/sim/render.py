@@ -19,6 +19,8 @@ from dexjax import spaces
 from dexjax.hand import model as hand_model
 from dexjax.results import atomic_path
 from dexjax.sim import scripted
+from dexjax.sim.cenv import CEnv
+from dexjax.sim.task import EnvConfig
 
 POSES: tuple[str, ...] = ("grasp", "open")
 """Named poses: ``open`` is the scripted grasp's start (hand open, behind and above the cube);
@@ -84,13 +86,22 @@ class RenderConfig:
             raise ValueError("RenderConfig.lookat and cube_pos need 3 entries (x, y, z; m)")
 
 
+def scene_env(m: mujoco.MjModel) -> CEnv:
+    """The task's C environment on the scene model ``m``, without observation noise: the one path
+    that places the hand and plays actions (dexjax.sim.cenv)."""
+    return CEnv(EnvConfig(noise_scale=0.0), mj_model=m)
+
+
 def kinematic_state(m: mujoco.MjModel, action: np.ndarray, cube_pos: np.ndarray) -> mujoco.MjData:
-    """MjData with the hand placed (not simulated) at a 25-D action and the cube at cube_pos."""
+    """MjData with the hand placed (not simulated) at a 25-D action and the cube at cube_pos
+    (CEnv.reset: joints, wrist, the coupled DIPs, then mj_forward)."""
     action = np.asarray(action, dtype=np.float64)
     spaces.check_action_shape(action)
     if not np.isfinite(action).all():
         raise ValueError("the action to draw holds NaN or inf")
-    return scripted.initial_state_mujoco(m, action, np.asarray(cube_pos, dtype=np.float64))
+    env = scene_env(m)
+    env.reset(0, cube_pos=np.asarray(cube_pos, dtype=np.float64), start=action)
+    return env.data
 
 
 def load_pose_action(path: str | Path, frame: int = -1) -> np.ndarray:
@@ -116,9 +127,11 @@ def pose_state(m: mujoco.MjModel, cfg: RenderConfig) -> mujoco.MjData:
         phase = scripted.phase_index(script)
         last = int(np.nonzero(phase == scripted.PHASES.index("hold"))[0][0] + script.fps)
         actions = np.asarray(scripted.scripted_grasp(cube, script))[: last + 1]
-        d = scripted.initial_state_mujoco(m, actions[0], cube)
-        scripted.play_mujoco(m, d, actions, script.fps)
-        return d
+        env = scene_env(m)
+        env.reset(0, cube_pos=cube, start=actions[0])
+        for a in actions:
+            env.step(a)
+        return env.data
     return kinematic_state(m, load_pose_action(cfg.pose, cfg.frame), cube)
 
 
