@@ -43,7 +43,7 @@ from common import print_result, random_policy
 
 from dexjax.evaluate.backends import make_plan_fn
 from dexjax.models.policy import PolicyConfig
-from dexjax.pipeline import quickstart_config
+from dexjax.presets import quickstart_config
 from dexjax.sim.task import EnvConfig, cube_default, load_task_mjmodel, start_action, task_ids
 from dexjax.spaces import plan_states
 

@@ -24,104 +24,21 @@ from typing import Callable, Sequence
 import numpy as np
 
 from dexjax.configs import save_json, to_dict
-from dexjax.data.generator import GeneratorConfig
-from dexjax.data.prior import PriorBuildConfig, build_prior
+from dexjax.data.prior import build_prior
 from dexjax.data.workspace import WorkspaceConfig
-from dexjax.evaluate.backends import EpochEvaluator, EvalConfig, run_evaluation
+from dexjax.evaluate.backends import EpochEvaluator, run_evaluation
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
-from dexjax.models.policy import PolicyConfig
-from dexjax.models.vae import VAEConfig
+from dexjax.presets import HEADS, QuickstartConfig
 from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
-from dexjax.sim.demos import DemosConfig, load_demos, make_demos, plot_demos, task_config
+from dexjax.sim.demos import load_demos, make_demos, plot_demos, task_config
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy import PolicyTrainConfig, train_policy
-from dexjax.train.vae import TrainConfig, train_vae, vae_finished
+from dexjax.train.vae import train_vae, vae_finished
 
-SCALES = ("tiny", "default", "paper")
-HEADS = ("latent", "direct")
 TASK_FILE = "task.json"
 """Beside a trained policy's config.json: the task (EnvConfig: the demos' goal, start pose and
 episode length) it was trained for, which `dexjax evaluate` runs by default."""
-
-
-@dataclasses.dataclass(frozen=True)
-class QuickstartConfig:
-    """Every setting of one end-to-end run (saved as the run's config.json).
-
-    Attributes:
-        scale: the preset it started from (informational).
-        seed: the run's seed.
-        prior: how the prior is built.
-        vae, vae_train: the VAE and its optimisation.
-        demos: the demo dataset.
-        policy_train: the behaviour-cloning run (its head is set per policy).
-        eval: the closed-loop evaluation (noise replaced by each of ``noise_levels``).
-        noise_levels: factors on the paper's observation noise to evaluate.
-        real_sequence: a [T, 21, 3] .npy of real keypoints (wrist frame) to retarget and report
-            ("" = skip).
-        workspace_from_scene: centre the prior's workspace (dexjax.data.workspace) on the scene's
-            start palm pose, so the VAE's prior covers the poses the robot works in.
-    """
-
-    scale: str = "default"
-    seed: int = 0
-    prior: PriorBuildConfig = PriorBuildConfig()
-    vae: VAEConfig = VAEConfig()
-    vae_train: TrainConfig = TrainConfig()
-    demos: DemosConfig = DemosConfig()
-    policy_train: PolicyTrainConfig = PolicyTrainConfig()
-    eval: EvalConfig = EvalConfig()
-    noise_levels: tuple[float, ...] = (0.0, 1.0)
-    real_sequence: str = ""
-    workspace_from_scene: bool = True
-
-    def __post_init__(self):
-        if self.scale not in SCALES:
-            raise ValueError(f"scale is {self.scale!r}; expected one of {SCALES}")
-        if self.vae.chunk_len != self.policy_train.policy.chunk_len:
-            raise ValueError(f"vae.chunk_len = {self.vae.chunk_len} but policy chunk_len = "
-                             f"{self.policy_train.policy.chunk_len}: the policy decodes VAE chunks")
-        if self.vae.chunk_frame != self.policy_train.policy.chunk_frame:
-            raise ValueError(f"vae.chunk_frame = {self.vae.chunk_frame!r} but policy chunk_frame "
-                             f"= {self.policy_train.policy.chunk_frame!r}: both heads work on the "
-                             "VAE's chunks")
-        if self.vae.latent_dim != self.policy_train.policy.latent_dim:
-            raise ValueError(f"vae.latent_dim = {self.vae.latent_dim} but policy latent_dim = "
-                             f"{self.policy_train.policy.latent_dim}")
-
-
-def quickstart_config(scale: str = "default", **changes) -> QuickstartConfig:
-    """The preset of ``scale`` (see the module docstring), with top-level ``changes``."""
-    if scale not in SCALES:
-        raise ValueError(f"scale is {scale!r}; expected one of {SCALES}")
-    presets = {
-        #   sequences, vae steps, vae hidden, demos, epochs, batch, episodes, policy width
-        "tiny": (24, 300, 64, 6, 20, 64, 8, 64),
-        "default": (200, 3000, 64, 20, 60, 128, 32, 128),
-        "paper": (20000, 30000, 256, 20, 1200, 256, 256, 256),
-    }
-    n_seq, vae_steps, hidden, n_demos, epochs, batch, episodes, width = presets[scale]
-    base = QuickstartConfig()
-    pol = PolicyConfig(d_model=width, ff=4 * width, anchor_offset=True)
-    cfg = dataclasses.replace(
-        base,
-        scale=scale,
-        prior=dataclasses.replace(base.prior, gen=dataclasses.replace(GeneratorConfig(),
-                                                                      num_sequences=n_seq)),
-        vae=dataclasses.replace(base.vae, hidden=hidden, mlp=(hidden,)),
-        vae_train=dataclasses.replace(base.vae_train, steps=vae_steps,
-                                      batch_size=2048 if scale == "paper" else 256,
-                                      eval_every=max(100, vae_steps // 5) // 100 * 100,
-                                      log_every=100),
-        demos=dataclasses.replace(base.demos, num=n_demos),
-        policy_train=dataclasses.replace(base.policy_train, policy=pol, epochs=epochs,
-                                         batch_size=batch,
-                                         eval_every=epochs // 2 if scale == "tiny" else 0),
-        eval=dataclasses.replace(base.eval, episodes=episodes, keep_rollouts=4,
-                                 backend="mjx" if scale == "paper" else "c"),
-    )
-    return dataclasses.replace(cfg, **changes)
 
 
 def scene_workspace(base: WorkspaceConfig) -> WorkspaceConfig:

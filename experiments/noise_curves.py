@@ -37,10 +37,18 @@ import jax
 from dexjax import schema as S
 from dexjax.configs import UsageError, add_dataclass_args, dataclass_from_args, to_dict
 from dexjax.evaluate.backends import BACKENDS, EvalConfig
-from dexjax.evaluate.curves import (BREAK_RULE, CURVE_COMPONENTS, SCALES, break_scale,
-                                    curve_levels, evaluate_levels, with_clean_points)
+from dexjax.evaluate.curves import (
+    BREAK_RULE,
+    CURVE_COMPONENTS,
+    SCALES,
+    break_scale,
+    curve_levels,
+    evaluate_levels,
+    with_clean_points,
+)
 from dexjax.evaluate.metrics import aggregate, format_table
-from dexjax.pipeline import HEADS, latest_checkpoint
+from dexjax.pipeline import latest_checkpoint
+from dexjax.presets import HEADS
 from dexjax.results import ResultsDir, input_hashes, savefig
 
 DEFAULT_EPISODES = {"mjx": 256, "c": 16}

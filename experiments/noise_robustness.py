@@ -20,8 +20,8 @@ from pathlib import Path
 from dexjax import schema as S
 from dexjax.configs import add_dataclass_args, dataclass_from_args
 from dexjax.evaluate.metrics import aggregate, format_table, reduction_ci
-from dexjax.pipeline import (HEADS, QuickstartConfig, prepare, quickstart_config, shard_jobs,
-                             train_and_evaluate)
+from dexjax.pipeline import prepare, shard_jobs, train_and_evaluate
+from dexjax.presets import HEADS, QuickstartConfig, quickstart_config
 from dexjax.results import ResultsDir
 
 

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from dexjax import pipeline
+from dexjax import pipeline, presets
 from dexjax.cli import build_parser, main
 from dexjax.commands.evaluate import one_noise
 from dexjax.configs import UsageError, load_json, to_dict
@@ -63,7 +63,7 @@ def trained_by_the_pipeline(out, env_cfg, monkeypatch):
 
     monkeypatch.setattr(pipeline, "train_policy", train)
     prep = pipeline.Prepared(vae_dir=out / "vae", demos=[], env_cfg=env_cfg)
-    pipeline.train_and_evaluate(pipeline.quickstart_config("tiny"), prep, "direct", 0, 1, 1, (),
+    pipeline.train_and_evaluate(presets.quickstart_config("tiny"), prep, "direct", 0, 1, 1, (),
                                 out, log=None)
     return out
 
@@ -98,7 +98,7 @@ def test_a_trained_policy_folder_holds_its_task(entry, demos, tmp_path, monkeypa
 
     monkeypatch.setattr(pipeline, "train_policy", train)
     monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings, inputs: prep)
-    cfg = pipeline.quickstart_config("tiny")
+    cfg = presets.quickstart_config("tiny")
     with pytest.raises(Stop):
         if entry == "run_quickstart":
             pipeline.run_quickstart(cfg, tmp_path / "qs", log=lambda s: None)
@@ -191,8 +191,8 @@ def no_work(monkeypatch):
     def work(*args, **kwargs):
         raise AssertionError("the work started")
 
-    import dexjax.sim.render
     import dexjax.sim.demos
+    import dexjax.sim.render
 
     monkeypatch.setattr(tp, "load_policy", work)
     monkeypatch.setattr(dexjax.sim.demos, "make_demos", work)
@@ -274,7 +274,8 @@ def test_a_quickstart_folder_of_other_settings_is_refused_before_any_work(tmp_pa
     the setting, instead of reusing the old stages under a rewritten config.json."""
     import dataclasses
 
-    from dexjax.pipeline import quickstart_config, run_quickstart
+    from dexjax.pipeline import run_quickstart
+    from dexjax.presets import quickstart_config
     from dexjax.results import ResultsDir
 
     cfg = quickstart_config("tiny")

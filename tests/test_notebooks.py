@@ -158,7 +158,8 @@ def test_resume_refuses_a_stage_whose_input_changed(small_results, tmp_path):
     import dataclasses
     import shutil
 
-    from dexjax.pipeline import prepare, quickstart_config, stage_inputs
+    from dexjax.pipeline import prepare, stage_inputs
+    from dexjax.presets import quickstart_config
 
     out, source = small_results
     if not source.startswith("dexjax quickstart"):

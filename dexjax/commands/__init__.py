@@ -16,7 +16,7 @@ def config_choices() -> dict[tuple[type, str], tuple[str, ...]]:
     from dexjax.evaluate.backends import BACKENDS, EvalConfig
     from dexjax.models.policy import HEADS, PolicyConfig
     from dexjax.models.vae import VAEConfig
-    from dexjax.pipeline import SCALES, QuickstartConfig
+    from dexjax.presets import SCALES, QuickstartConfig
     from dexjax.spaces import CHUNK_FRAMES, STATE_SOURCES
 
     return {

@@ -11,7 +11,7 @@ from dexjax.configs import dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from dexjax.pipeline import QuickstartConfig, quickstart_config
+    from dexjax.presets import QuickstartConfig, quickstart_config
 
     p = sub.add_parser("quickstart", help="run the whole pipeline on the built-in defaults",
                        description=__doc__ + " The defaults shown are those of --scale default; "
@@ -24,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dexjax.hand.model import REAL_SEQUENCE, asset_path
-    from dexjax.pipeline import quickstart_config, run_quickstart
+    from dexjax.pipeline import run_quickstart
+    from dexjax.presets import quickstart_config
 
     base = quickstart_config(args.scale or "default")
     if not base.real_sequence:  # the real sequence shipped with dexjax (assets/data/)

@@ -83,9 +83,10 @@ class PolicyConfig:
             "anchor" chunk frame only (``uses_anchor_offset``): the direct head predicts its
             whole chunk and can start it anywhere already, and the paper's "absolute" setting
             has no anchor. Off here (the paper's latent head); the quickstart presets
-            (dexjax.pipeline.quickstart_config) turn it on. Measured on the default quickstart (same prior, VAE, demos, seed):
-            the decoded replay of the 20 demos lifted 95% / ended within 3 cm 85% without it,
-            100% / 100% with it (decoder floor 3.9 -> 2.9 mm, 1.47 -> 0.85 deg).
+            (dexjax.presets.quickstart_config) turn it on. Measured on the default quickstart
+            (same prior, VAE, demos, seed): the decoded replay of the 20 demos lifted 95% /
+            ended within 3 cm 85% without it, 100% / 100% with it (decoder floor 3.9 -> 2.9
+            mm, 1.47 -> 0.85 deg).
     """
 
     head: str = "latent"
