@@ -9,8 +9,8 @@ summary.json keeps, per stage, the time and the content hash (sha256) of each in
 checkpoint it consumed (``stage_inputs``), from the run that did the stage; a stage whose
 recorded inputs have changed since is not reused (``check_unchanged``: a clear error instead).
 
-Scales: "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core CPU within
-15 minutes), "paper" (the paper's sizes; for one GPU).
+Scales (dexjax.presets): "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core
+CPU, 14-16 minutes), "paper" (the paper's sizes; for one GPU).
 """
 
 from __future__ import annotations
