@@ -97,7 +97,7 @@ def test_deploy_loop_on_the_simulated_robot_tracks_the_commanded_wrist():
     in real-robot mode, arm IK and the simulated robot: every arm command's FK puts the palm where
     the action asked (an independent check of IK + mount), with no IK failure."""
     from dexjax.deploy.interface import FixedRate
-    from dexjax.deploy.loop import DeployConfig, RobotEnv, SimRobot, run_policy_on_robot
+    from dexjax.deploy.loop import DeployConfig, SimRobot, run_policy_on_robot
     from dexjax.models.policy import PolicyConfig
     from dexjax.sim.cenv import CEnv
     from dexjax.sim.task import EnvConfig
