@@ -11,6 +11,7 @@ from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import render as R
 from dexjax.sim import scripted as S
+import scripted_replay as replay
 
 
 def _can_render() -> bool:
@@ -43,6 +44,22 @@ def test_open_pose_places_the_hand_at_the_action(tmp_path):
     np.save(path, np.zeros(24))
     with pytest.raises(ValueError, match="expected"):
         R.pose_state(m, R.RenderConfig(pose=str(path)))
+
+
+def test_grasp_pose_is_the_scripted_grasp_played_by_an_independent_replay():
+    """The 'grasp' state (played through CEnv) equals tests/scripted_replay's C MuJoCo replay of
+    the same actions, and the cube hangs lifted in the hook."""
+    m = M.load_scene_mjmodel()
+    cfg = R.RenderConfig(pose="grasp")
+    d = R.pose_state(m, cfg)
+    script = S.ScriptedGraspConfig()
+    last = int(np.nonzero(S.phase_index(script) == S.PHASES.index("hold"))[0][0] + script.fps)
+    cube = np.asarray(cfg.cube_pos)
+    actions = np.asarray(S.scripted_grasp(cube, script))[: last + 1]
+    ref = replay.initial_state_mujoco(m, actions[0], cube)
+    replay.play_mujoco(m, ref, actions, script.fps)
+    np.testing.assert_allclose(d.qpos, ref.qpos, atol=1e-9)
+    assert d.body("cube").xpos[2] > cube[2] + 0.05
 
 
 @pytest.mark.skipif(not _can_render(), reason="no offscreen OpenGL here (install libosmesa6)")

@@ -128,9 +128,10 @@ def pose_state(m: mujoco.MjModel, cfg: RenderConfig) -> mujoco.MjData:
         last = int(np.nonzero(phase == scripted.PHASES.index("hold"))[0][0] + script.fps)
         actions = np.asarray(scripted.scripted_grasp(cube, script))[: last + 1]
         env = scene_env(m)
-        env.reset(0, cube_pos=cube, start=actions[0])
-        for a in actions:
-            env.step(a)
+        if abs(script.fps * env.cfg.ctrl_dt - 1.0) > 1e-9:
+            raise ValueError(f"the script runs at {script.fps} fps but the env steps "
+                             f"{env.cfg.ctrl_dt} s per action; expected the same rate")
+        env.replay(actions, cube_pos=cube, start=actions[0])
         return env.data
     return kinematic_state(m, load_pose_action(cfg.pose, cfg.frame), cube)
 
