@@ -11,11 +11,11 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scripted_replay as replay
 
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import scripted as S
-import scripted_replay as replay
 
 CFG = S.ScriptedGraspConfig()
 T = CFG.num_frames

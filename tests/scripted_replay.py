@@ -10,8 +10,8 @@ the hand part through the 16 position actuators; ``1 / (fps * timestep)`` physic
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
 import numpy as np
+from mujoco import mjx
 
 from dexjax import spaces
 from dexjax.hand import model as hand_model

@@ -7,12 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scripted_replay as replay
 from mjx_batch import CFG, N_GRASP, N_RANDOM, cube_starts, run_batch
 
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import scripted as S
-import scripted_replay as replay
 
 REST_Z = 0.05
 

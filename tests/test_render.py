@@ -6,12 +6,12 @@ import sys
 
 import numpy as np
 import pytest
+import scripted_replay as replay
 
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import render as R
 from dexjax.sim import scripted as S
-import scripted_replay as replay
 
 
 def _can_render() -> bool:

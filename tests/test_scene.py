@@ -3,13 +3,13 @@
 import mujoco
 import numpy as np
 import pytest
+import scripted_replay as replay
 from mjx_batch import CFG, N_RANDOM, REST, random_actions, run_batch
 from mujoco import mjx
 
 from dexjax import spaces
 from dexjax.hand import model as M
 from dexjax.sim import scripted as S
-import scripted_replay as replay
 
 CUBE = REST
 

@@ -6,11 +6,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from scripted_replay import rollout_mujoco
 
 from dexjax.hand.model import load_scene_mjmodel
 from dexjax.sim.cenv import CEnv, quat_to_rot6d_np, rot6d_to_quat_np
 from dexjax.sim.scripted import ScriptedGraspConfig, scripted_grasp
-from scripted_replay import rollout_mujoco
 from dexjax.sim.task import EnvConfig
 from dexjax.spaces import rot6d_to_quat
 
