@@ -70,6 +70,15 @@ EPOCH = Column("epoch", "count", "training epochs done when the row was made (po
                "training: the epoch, 1-based)")
 TRAIN_SEED = Column("train_seed", "", "the seed the evaluated policy was trained with")
 NUM_DEMOS = Column("num_demos", "count", "demonstrations the policy was trained on")
+BOUNDARY_STEP = Column("boundary_step_mm", "mm", "mean distance the commanded wrist moves from "
+                       "the last executed action of one plan to the first of the next (plan "
+                       "boundaries; dexjax.evaluate.rollout.command_steps). In aggregate "
+                       "tables: the mean over the group's episodes that did not go NaN")
+WITHIN_STEP = Column("within_step_mm", "mm", "mean distance the commanded wrist moves between "
+                     "consecutive executed actions of the same plan (as boundary_step_mm)")
+MOTION_COLUMNS = (BOUNDARY_STEP, WITHIN_STEP)
+"""Per-episode columns of the commanded motion, averaged by an aggregate when every row has them
+(rows of older tables do not)."""
 COMPONENT = Column("component", "", "which observations the noise reaches: 'all', 'joint' (hand "
                    "joint angles), 'pos' (wrist and object positions), 'rot' (orientations)")
 
@@ -200,14 +209,15 @@ class TableSpec:
                           f"{list(self.columns)}{per}")
 
 
-EPISODE_COLUMNS = (CONFIG, SEED, EPISODE, FINAL_DIST, SUCCESS, LIFTED, NAN)
-"""The columns of every episode row (dexjax.evaluate.metrics.episode_rows), in order."""
+EPISODE_COLUMNS = (CONFIG, SEED, EPISODE, FINAL_DIST, SUCCESS, LIFTED, NAN, *MOTION_COLUMNS)
+"""The columns of an episode row (dexjax.evaluate.metrics.episode_rows), in order; the
+MOTION_COLUMNS only where the simulator run gave them (every closed-loop evaluation does)."""
 CONDITION_COLUMNS = (NOISE, BACKEND, REAL_ROBOT, HEAD, POLICY, EPOCH, TRAIN_SEED, NUM_DEMOS,
                      COMPONENT)
 """The columns that say which condition an episode ran in (added per evaluation or study)."""
 AGGREGATE_COLUMNS = (EPISODES, NAN_EPISODES, FINAL_DIST, FINAL_DIST_LO, FINAL_DIST_HI,
                      SUCCESS_RATE, SUCCESS_RATE_LO, SUCCESS_RATE_HI, LIFTED_RATE, LIFTED_RATE_LO,
-                     LIFTED_RATE_HI)
+                     LIFTED_RATE_HI, *MOTION_COLUMNS)
 """The columns of an episode aggregate after its group keys (dexjax.evaluate.metrics.aggregate)."""
 
 EPISODES_TABLE = TableSpec(

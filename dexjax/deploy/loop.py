@@ -23,6 +23,7 @@ from dexjax import spaces
 from dexjax.deploy import franka
 from dexjax.deploy.interface import FixedRate, Robot
 from dexjax.evaluate.rollout import rollout_python
+from dexjax.models.policy import check_blend
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,14 +34,18 @@ class DeployConfig:
         mount: where the palm sits on the flange and the arm base in the world.
         max_ik_error_m: an IK solution farther than this from the wrist target is not sent; the
             previous arm command is held and the step is counted in ``ik_failures``.
+        blend: how a plan's actions meet the previous plan's (dexjax.evaluate.EvalConfig.blend;
+            deploy as the policy was evaluated).
     """
 
     rate_hz: float = 30.0
     num_steps: int = 300
     mount: franka.ArmMount = franka.ArmMount()
     max_ik_error_m: float = 0.005
+    blend: str = "none"
 
     def __post_init__(self):
+        check_blend(self.blend, "DeployConfig.blend")
         if not self.rate_hz > 0 or self.num_steps < 1 or not self.max_ik_error_m > 0:
             raise ValueError(f"DeployConfig: rate_hz {self.rate_hz}, num_steps {self.num_steps}, "
                              f"max_ik_error_m {self.max_ik_error_m}; expected all > 0")
@@ -92,7 +97,8 @@ def run_policy_on_robot(policy_cfg, plan_fn: Callable, robot: Robot, cfg: Deploy
     their deadline)."""
     env = RobotEnv(robot, cfg, first_action, **env_kw)
     try:
-        out = rollout_python(policy_cfg, plan_fn, env, cfg.num_steps, real_robot=True)
+        out = rollout_python(policy_cfg, plan_fn, env, cfg.num_steps, real_robot=True,
+                             blend=cfg.blend)
     finally:
         robot.close()
     return {**out, "ik_failures": env.ik_failures, "overruns": env.rate.overruns}

@@ -21,8 +21,8 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.evaluate.metrics import aggregate, episode_rows
-from dexjax.evaluate.rollout import rollout, rollout_python
-from dexjax.models.policy import predict_chunk
+from dexjax.evaluate.rollout import command_steps, rollout, rollout_python
+from dexjax.models.policy import check_blend, predict_chunk
 from dexjax.parallel import make_sharded
 from dexjax.progress import progress
 from dexjax.results import atomic_open, atomic_write_text
@@ -43,6 +43,10 @@ class EvalConfig:
         seed: evaluation seed (episode keys / seeds derive from it).
         batch: episodes per compiled MJX call (memory); the last batch is padded.
         num_steps: steps per episode; 0 = EnvConfig.episode_len.
+        blend: how a plan's actions meet the previous plan's (dexjax.models.policy.BLENDS):
+            "none" executes each chunk as planned (Algorithm 1, the paper); "crossfade" fades
+            from the previous chunk into the new one over the frames both predict
+            (dexjax.models.policy.executed_actions).
         keep_rollouts: C MuJoCo only: save the first this-many episodes (actions, cube start,
             start action, seed, outcome) as ``<out_dir>/rollouts/<config>_ep<i>.npz`` for the
             rollout viewer (dexjax.analysis.rollouts replays them exactly).
@@ -56,8 +60,10 @@ class EvalConfig:
     batch: int = 256
     num_steps: int = 0
     keep_rollouts: int = 0
+    blend: str = "none"
 
     def __post_init__(self):
+        check_blend(self.blend, "EvalConfig.blend")
         if self.backend not in BACKENDS:
             raise ValueError(f"EvalConfig.backend is {self.backend!r}; expected one of {BACKENDS}")
         for name in ("episodes", "batch"):
@@ -102,7 +108,8 @@ def _steps(env_cfg, eval_cfg: EvalConfig) -> int:
     return eval_cfg.num_steps or env_cfg.episode_len
 
 
-def mjx_episode_fn(policy, env_cfg, m, num_steps: int, real_robot: bool = False) -> Callable:
+def mjx_episode_fn(policy, env_cfg, m, num_steps: int, real_robot: bool = False,
+                   blend: str = "none") -> Callable:
     """episode(arrays, key, noise_scale=None) -> metrics of one closed-loop MJX episode, arrays =
     (params, norm, decoder_params) of a policy shaped like ``policy``; ``noise_scale`` (a scalar
     or [3] per noise component, dexjax.sim.noise) replaces the task's when given."""
@@ -115,9 +122,11 @@ def mjx_episode_fn(policy, env_cfg, m, num_steps: int, real_robot: bool = False)
         state = senv.reset(m, env_cfg, key)
         if noise_scale is not None:
             state = state.replace(noise_scale=noise_scale)
-        carry, _ = rollout(policy.cfg.policy, plan, lambda s, a: senv.step(m, env_cfg, s, a),
-                           senv.observe, state, num_steps, real_robot=real_robot)
-        return senv.episode_metrics(env_cfg, carry.env)
+        carry, trace = rollout(policy.cfg.policy, plan,
+                               lambda s, a: senv.step(m, env_cfg, s, a), senv.observe, state,
+                               num_steps, real_robot=real_robot, record=True, blend=blend)
+        return {**senv.episode_metrics(env_cfg, carry.env),
+                **command_steps(policy.cfg.policy, trace.actions)}
 
     return episode
 
@@ -131,7 +140,8 @@ def make_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callable
 
     env_cfg = dataclasses.replace(env_cfg, noise_scale=float(eval_cfg.noise))
     m = senv.make_mjx_model(env_cfg) if m is None else m
-    episode = mjx_episode_fn(policy, env_cfg, m, _steps(env_cfg, eval_cfg), eval_cfg.real_robot)
+    episode = mjx_episode_fn(policy, env_cfg, m, _steps(env_cfg, eval_cfg), eval_cfg.real_robot,
+                             eval_cfg.blend)
     # Episodes are spread over every visible device (dexjax.parallel); one device: jit(vmap).
     run = make_sharded(episode, num_shared=1)
     return lambda pol, keys: run(((pol.params, pol.norm, pol.decoder_params),),
@@ -145,7 +155,7 @@ def cached_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig) -> Callable:
     """``make_mjx_episodes`` built once per process for each (policy architecture, VAE config,
     task, noise, robot mode, steps): the seeds and heads of a study share compiled programs."""
     key = (policy.cfg.policy, policy.vae_config, env_cfg, float(eval_cfg.noise),
-           eval_cfg.real_robot, _steps(env_cfg, eval_cfg))
+           eval_cfg.real_robot, _steps(env_cfg, eval_cfg), eval_cfg.blend)
     if key not in _MJX_EPISODES:
         _MJX_EPISODES[key] = make_mjx_episodes(policy, env_cfg, eval_cfg)
     return _MJX_EPISODES[key]
@@ -218,8 +228,10 @@ def evaluate_c(
         env.reset(c_seed(eval_cfg.seed, i))
         cube_start = np.asarray(env.measure()[1][:3])
         start = np.asarray(env.measure()[0])
-        trace = rollout_python(policy.cfg.policy, plan, env, steps, real_robot=eval_cfg.real_robot)
-        mets.append(env.metrics())
+        trace = rollout_python(policy.cfg.policy, plan, env, steps, real_robot=eval_cfg.real_robot,
+                               blend=eval_cfg.blend)
+        steps_mm = command_steps(policy.cfg.policy, trace["actions"])
+        mets.append({**env.metrics(), **{k: float(v) for k, v in steps_mm.items()}})
         if rollout_dir is not None and i < eval_cfg.keep_rollouts:
             save_rollout(Path(rollout_dir) / f"{config}_ep{i}.npz", trace["actions"], cube_start,
                          start, c_seed(eval_cfg.seed, i), mets[-1], config, eval_cfg.noise, i)

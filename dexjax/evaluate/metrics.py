@@ -148,7 +148,8 @@ def episode_rows(
 
     Args:
         metrics: {"final_dist": [K] m, "success": [K], "lifted": [K], "nan": [K]} (the envs'
-            episode_metrics, batched; or lists of the C env's dicts merged).
+            episode_metrics, batched; or lists of the C env's dicts merged), and optionally the
+            dexjax.schema.MOTION_COLUMNS [K] (mm; dexjax.evaluate.rollout.command_steps).
         config: a name for the condition (e.g. "latent/noise=1").
         seed: the evaluation seed.
         first_episode: index of the first episode.
@@ -162,6 +163,8 @@ def episode_rows(
     nan = np.asarray(metrics["nan"], bool).reshape(-1) | ~np.isfinite(dist)
     success = np.asarray(metrics["success"], bool).reshape(-1)
     lifted = np.asarray(metrics["lifted"], bool).reshape(-1)
+    motion = {c: np.asarray(metrics[c], float).reshape(-1) for c in S.MOTION_COLUMNS
+              if c in metrics}
     return [
         {
             S.CONFIG: config,
@@ -171,6 +174,7 @@ def episode_rows(
             S.SUCCESS: bool(success[i] and not nan[i]),
             S.LIFTED: bool(lifted[i]),
             S.NAN: bool(nan[i]),
+            **{c: float(v[i]) for c, v in motion.items()},
             **extra,
         }
         for i in range(dist.shape[0])
@@ -226,7 +230,8 @@ def aggregate(
     """One dict per group of ``by`` values (in order of first appearance): by..., then
     dexjax.schema.AGGREGATE_COLUMNS (episodes, nan_episodes, final_dist_m (+ _lo, _hi),
     success_rate (+ _lo, _hi), lifted_rate (+ _lo, _hi)); means over the episodes that did not go
-    NaN (``summarise`` per column, every group's bootstrap seeded with ``seed``).
+    NaN (``summarise`` per column, every group's bootstrap seeded with ``seed``); then the means
+    of dexjax.schema.MOTION_COLUMNS when every row of the group has them.
 
     Raises:
       KeyError: a row lacks a ``by`` column or an episode column (naming it).
@@ -247,6 +252,11 @@ def aggregate(
                 row[S.NAN_EPISODES] = g[S.N_NAN]
             lo, hi = S.interval(name)
             row[name], row[lo], row[hi] = g[S.MEAN], g[S.CI_LO], g[S.CI_HI]
+        for col in S.MOTION_COLUMNS:
+            if all(col in r for r in members):
+                values = np.asarray([_value(r[col]) for r in members])
+                good = values[~flagged & np.isfinite(values)]
+                row[col] = float(good.mean()) if good.size else math.nan
         out.append(row)
     return out
 

@@ -11,6 +11,8 @@ dexjax.train.policy, so training and inference agree):
         tau = plan(buffer, o, pad)                   # [N, A] = decoder(pi(buffer, o)) or pi(...)
         for k = 1 .. H:                              # the paper's tau[L-n+k], 1-based
             a = tau[L - n + k - 1]                   # 0-based; execute_slice(cfg)
+            (blend "crossfade": a = the cross-fade from the previous plan's chunk to tau over
+             its first frames; dexjax.models.policy.executed_actions)
             env = step(env, a); sense (s, o)         # s := a in real-robot mode
             buffer = buffer[1:] + [s]; count = min(count + 1, L)
     (steps past T are not executed)
@@ -45,8 +47,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from dexjax.models.policy import PolicyConfig, execute_slice
-from dexjax.spaces import plan_states
+from dexjax.models.policy import PolicyConfig, check_blend, executed_actions
+from dexjax import schema as S
+from dexjax.spaces import WRIST_POS, plan_states
 
 PlanFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
@@ -56,7 +59,8 @@ class RolloutCarry:
     """The loop's state. env: the env state; buffer: [L, A] latest sensed states, oldest first;
     commanded: [L, A] the action in force at each of them (the sensed state after reset for
     the first); count: int32 [] real states in the buffer (<= L); object_pose: [7] latest
-    sensed; t: int32 [] steps executed."""
+    sensed; t: int32 [] steps executed; previous: [N, A] the last plan's chunk (zeros before
+    the first plan)."""
 
     env: Any
     buffer: jax.Array
@@ -64,6 +68,7 @@ class RolloutCarry:
     count: jax.Array
     object_pose: jax.Array
     t: jax.Array
+    previous: jax.Array
 
 
 @struct.dataclass
@@ -76,6 +81,26 @@ class Trace:
     plans: jax.Array
 
 
+def command_steps(cfg: PolicyConfig, actions) -> dict:
+    """How far the commanded wrist moves per step, at plan boundaries and inside plans.
+
+    Args:
+        cfg: the policy config (H, actions per plan).
+        actions: [..., T, A] executed actions (world), numpy or JAX.
+
+    Returns:
+        {dexjax.schema.BOUNDARY_STEP: [...] mm, the mean wrist move from action jH - 1 to jH
+        (the first action of plan j + 1, j >= 1), NaN when T <= H; dexjax.schema.WITHIN_STEP:
+        [...] mm, the mean over the other consecutive pairs, NaN when H = 1}.
+    """
+    wrist = jnp.asarray(actions)[..., WRIST_POS]
+    step_mm = 1000.0 * jnp.linalg.norm(jnp.diff(wrist, axis=-2), axis=-1)  # [..., T-1]
+    boundary = np.arange(1, wrist.shape[-2]) % cfg.execute == 0  # step i -> i+1 starts a plan
+    mean = lambda mask: (jnp.sum(step_mm * mask, -1) / mask.sum() if mask.any()
+                         else jnp.full(step_mm.shape[:-1], jnp.nan))
+    return {S.BOUNDARY_STEP: mean(boundary), S.WITHIN_STEP: mean(~boundary)}
+
+
 def num_plans(cfg: PolicyConfig, num_steps: int) -> int:
     """Plans needed for ``num_steps`` steps: ceil(T / H)."""
     return math.ceil(num_steps / cfg.execute)
@@ -86,11 +111,12 @@ def pad_mask(cfg: PolicyConfig, count) -> jax.Array:
     return jnp.arange(cfg.past_len) < cfg.past_len - count
 
 
-def _check(cfg: PolicyConfig, num_steps: int) -> None:
+def _check(cfg: PolicyConfig, num_steps: int, blend: str) -> None:
     if not isinstance(cfg, PolicyConfig):
         raise ValueError(f"expected a PolicyConfig, got {type(cfg).__name__}")
     if not isinstance(num_steps, int) or num_steps < 1:
         raise ValueError(f"num_steps must be a positive int, got {num_steps!r}")
+    check_blend(blend, "the rollout's blend")
 
 
 def initial_carry(cfg: PolicyConfig, env_state: Any, observe_fn: Callable) -> RolloutCarry:
@@ -103,6 +129,7 @@ def initial_carry(cfg: PolicyConfig, env_state: Any, observe_fn: Callable) -> Ro
         count=jnp.int32(1),
         object_pose=o,
         t=jnp.int32(0),
+        previous=jnp.zeros((cfg.chunk_len, s.shape[-1]), s.dtype),
     )
 
 
@@ -115,6 +142,7 @@ def rollout(
     num_steps: int,
     real_robot: bool = False,
     record: bool = False,
+    blend: str = "none",
 ) -> tuple[RolloutCarry, Trace | None]:
     """One closed-loop episode of ``num_steps`` steps from a freshly reset ``env_state``.
 
@@ -132,12 +160,12 @@ def rollout(
         real_robot: feed the commanded action back as the robot state (the paper's real-robot
             mode: no joint encoders); the object pose is still sensed.
         record: also return the Trace.
+        blend: how each plan's actions meet the previous plan's (dexjax.models.policy.BLENDS).
 
     Returns:
         (final carry, Trace or None).
     """
-    _check(cfg, num_steps)
-    sl = execute_slice(cfg)
+    _check(cfg, num_steps, blend)
 
     def one_step(carry: RolloutCarry, action):
         live = carry.t < num_steps
@@ -155,13 +183,15 @@ def rollout(
             count=jnp.where(live, jnp.minimum(carry.count + 1, cfg.past_len), carry.count),
             object_pose=jnp.where(live, o, carry.object_pose),
             t=carry.t + live.astype(jnp.int32),
+            previous=carry.previous,
         )
         return carry, (action, s)
 
     def one_plan(carry: RolloutCarry, _):
         seen = plan_states(carry.buffer, carry.commanded, cfg.state_source)
         tau = plan_fn(seen, carry.object_pose, pad_mask(cfg, carry.count))
-        carry, (acts, states) = jax.lax.scan(one_step, carry, tau[sl])
+        acts = executed_actions(cfg, tau, carry.previous, carry.t > 0, blend)
+        carry, (acts, states) = jax.lax.scan(one_step, carry.replace(previous=tau), acts)
         return carry, (acts, states, tau) if record else None
 
     carry = initial_carry(cfg, env_state, observe_fn)
@@ -177,7 +207,8 @@ def rollout(
 
 
 def rollout_python(
-    cfg: PolicyConfig, plan_fn: Callable, env: Any, num_steps: int, real_robot: bool = False
+    cfg: PolicyConfig, plan_fn: Callable, env: Any, num_steps: int, real_robot: bool = False,
+    blend: str = "none",
 ) -> dict[str, np.ndarray]:
     """The same loop in Python over a stateful env (already reset) with ``step(action)`` and
     ``observe() -> (robot_state [A], object_pose [7])``, e.g. dexjax.sim.cenv.CEnv.
@@ -188,12 +219,13 @@ def rollout_python(
         {"actions": [T, A], "states": [T, A], "plans": [P, N, A]} as numpy arrays.
     """
     batch_plan = lambda b, o, p: np.asarray(plan_fn(b[0], o[0], p[0]))[None]
-    out = rollout_python_batch(cfg, batch_plan, [env], num_steps, real_robot)
+    out = rollout_python_batch(cfg, batch_plan, [env], num_steps, real_robot, blend)
     return {k: v[0] for k, v in out.items()}
 
 
 def rollout_python_batch(
-    cfg: PolicyConfig, plan_fn: Callable, envs: list, num_steps: int, real_robot: bool = False
+    cfg: PolicyConfig, plan_fn: Callable, envs: list, num_steps: int, real_robot: bool = False,
+    blend: str = "none",
 ) -> dict[str, np.ndarray]:
     """``rollout_python`` over several envs in lockstep, with one batched plan call per plan:
     plan_fn(buffers [B, L, A], object_poses [B, 7], pads [B, L]) -> taus [B, N, A].
@@ -201,14 +233,13 @@ def rollout_python_batch(
     Returns:
         {"actions": [B, T, A], "states": [B, T, A], "plans": [B, P, N, A]} as numpy arrays.
     """
-    _check(cfg, num_steps)
+    _check(cfg, num_steps, blend)
     obs = [tuple(np.asarray(x) for x in env.observe()) for env in envs]
     buffers = [[s] * cfg.past_len for s, _ in obs]
     commanded = [[s] * cfg.past_len for s, _ in obs]
     objs = [o for _, o in obs]
     count = 1
     actions, states, plans = [], [], []
-    start = cfg.execute_start
     while len(actions) < num_steps:
         pad = np.broadcast_to(np.arange(cfg.past_len) < cfg.past_len - count,
                               (len(envs), cfg.past_len))
@@ -217,11 +248,13 @@ def rollout_python_batch(
             seen = np.asarray(plan_states(jnp.asarray(seen), jnp.asarray(np.stack(
                 [np.stack(c) for c in commanded])), cfg.state_source), seen.dtype)
         tau = np.asarray(plan_fn(seen, np.stack(objs), pad))
+        todo = executed_actions(cfg, tau, plans[-1] if plans else tau, np.asarray(bool(plans)),
+                                blend)
         plans.append(tau)
-        for k in range(1, cfg.execute + 1):  # Algorithm 1: tau[L - n + k], 1-based
+        for k in range(cfg.execute):  # Algorithm 1: tau[L - n + k], 1-based
             if len(actions) == num_steps:
                 break
-            a = tau[:, start + k - 1]
+            a = todo[:, k]
             sensed = []
             for i, env in enumerate(envs):
                 env.step(a[i])
