@@ -11,8 +11,7 @@ import pytest
 
 from dexjax import schema as S
 from dexjax.evaluate.backends import EvalConfig
-from dexjax.evaluate.rollout import command_steps, rollout, rollout_python
-from dexjax.models.policy import blend_frames
+from dexjax.evaluate.rollout import blend_frames, command_steps, rollout, rollout_python
 from tests.test_evaluate_rollout import CFG, ToyCEnv, marker_plan, toy_observe, toy_reset, toy_step
 
 

@@ -22,8 +22,7 @@ import numpy as np
 from dexjax import spaces
 from dexjax.deploy import franka
 from dexjax.deploy.interface import FixedRate, Robot
-from dexjax.evaluate.rollout import rollout_python
-from dexjax.models.policy import check_blend
+from dexjax.evaluate.rollout import check_blend, rollout_python
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,8 +21,8 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.evaluate.metrics import aggregate, episode_rows
-from dexjax.evaluate.rollout import command_steps, rollout, rollout_python
-from dexjax.models.policy import check_blend, predict_chunk
+from dexjax.evaluate.rollout import check_blend, command_steps, rollout, rollout_python
+from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
 from dexjax.progress import progress
 from dexjax.results import atomic_open, atomic_write_text
@@ -43,10 +43,10 @@ class EvalConfig:
         seed: evaluation seed (episode keys / seeds derive from it).
         batch: episodes per compiled MJX call (memory); the last batch is padded.
         num_steps: steps per episode; 0 = EnvConfig.episode_len.
-        blend: how a plan's actions meet the previous plan's (dexjax.models.policy.BLENDS):
+        blend: how a plan's actions meet the previous plan's (dexjax.evaluate.rollout.BLENDS):
             "none" executes each chunk as planned (Algorithm 1, the paper); "crossfade" fades
             from the previous chunk into the new one over the frames both predict
-            (dexjax.models.policy.executed_actions).
+            (dexjax.evaluate.rollout.executed_actions).
         keep_rollouts: C MuJoCo only: save the first this-many episodes (actions, cube start,
             start action, seed, outcome) as ``<out_dir>/rollouts/<config>_ep<i>.npz`` for the
             rollout viewer (dexjax.analysis.rollouts replays them exactly).

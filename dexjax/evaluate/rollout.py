@@ -12,7 +12,7 @@ dexjax.train.policy, so training and inference agree):
         for k = 1 .. H:                              # the paper's tau[L-n+k], 1-based
             a = tau[L - n + k - 1]                   # 0-based; execute_slice(cfg)
             (blend "crossfade": a = the cross-fade from the previous plan's chunk to tau over
-             its first frames; dexjax.models.policy.executed_actions)
+             its first frames; dexjax.evaluate.rollout.executed_actions)
             env = step(env, a); sense (s, o)         # s := a in real-robot mode
             buffer = buffer[1:] + [s]; count = min(count + 1, L)
     (steps past T are not executed)
@@ -47,8 +47,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from dexjax.models.policy import PolicyConfig, check_blend, executed_actions
 from dexjax import schema as S
+from dexjax.models.policy import PolicyConfig, execute_slice
 from dexjax.spaces import WRIST_POS, plan_states
 
 PlanFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
@@ -79,6 +79,65 @@ class Trace:
     actions: jax.Array
     states: jax.Array
     plans: jax.Array
+
+
+BLENDS = ("none", "crossfade")
+"""How a plan's executed actions meet the previous plan's (``executed_actions``): "none" is
+Algorithm 1 (the paper); "crossfade" ramps from the previous plan's continuation to the new one."""
+
+
+def check_blend(blend: str, where: str) -> None:
+    """ValueError naming ``where`` unless ``blend`` is one of BLENDS."""
+    if blend not in BLENDS:
+        raise ValueError(f"{where} is {blend!r}; expected one of {BLENDS}")
+
+
+def blend_frames(cfg: PolicyConfig) -> int:
+    """B: the executed frames of a plan that the previous plan's chunk also covers,
+    min(H, n + N - L - H) (>= 1 by PolicyConfig's H < n + N - L). The plan made H frames earlier
+    holds the actions of frames t .. t + B - 1 at its indices L - n + H .. L - n + H + B - 1."""
+    return min(cfg.execute, cfg.chunk_len - cfg.execute_start - cfg.execute)
+
+
+def executed_actions(cfg: PolicyConfig, tau, previous, has_previous, blend: str = "none"):
+    """The H actions a plan executes: tau[execute_slice(cfg)], or with ``blend="crossfade"`` a
+    linear cross-fade over its first B = ``blend_frames(cfg)`` frames from ``previous`` (the chunk
+    planned H frames earlier, which predicts the same frames) to ``tau``: action k (1-based) is
+    w_k tau_k + (1 - w_k) previous_k with w_k = k / (B + 1) for k <= B, tau_k after.
+
+    Why: consecutive plans disagree. Executing each new chunk at once moved the commanded wrist by
+    a median 24-36 mm at plan boundaries (p95 up to 128 mm, up to 4 m/s at 30 Hz) against 1-2 mm
+    inside a plan (both heads, the default quickstart, session 6); the cross-fade spreads that
+    disagreement over B frames, as ACT's temporal ensembling averages the chunks that predict a
+    frame, while keeping Algorithm 1's plan every H frames. The 25-D actions blend linearly: hand
+    joints and wrist position as they are, the wrist's 6-D rotation column-wise (a continuous
+    representation; the env orthonormalises it, dexjax.spaces.rot6d_to_matrix), which for the
+    small angles between consecutive plans is the interpolated rotation.
+
+    numpy or JAX arrays alike (jit-safe: no branching on values).
+
+    Args:
+        cfg: the policy config (L, n, N, H).
+        tau: [N, A] (or [B_env, N, A]) the new chunk, world actions.
+        previous: same shape: the previous plan's chunk (ignored where has_previous is False).
+        has_previous: bool array [] (or [B_env]): whether there was a previous plan.
+        blend: one of BLENDS.
+
+    Returns:
+        [H, A] (or [B_env, H, A]) the actions to execute.
+    """
+    check_blend(blend, "blend")
+    sl = execute_slice(cfg)
+    new = tau[..., sl, :]
+    if blend == "none":
+        return new
+    b = blend_frames(cfg)
+    k = np.arange(1, cfg.execute + 1)
+    weight = np.where(k <= b, k / (b + 1), 1.0)  # [H] on the new chunk
+    later = np.minimum(cfg.execute_start + cfg.execute + k - 1, cfg.chunk_len - 1)
+    continuation = previous[..., later, :]  # [.., H, A]; rows k > B get weight 0
+    old_weight = (1.0 - weight) * has_previous[..., None]  # [.., H]: 0 for a first plan
+    return (1.0 - old_weight[..., None]) * new + old_weight[..., None] * continuation
 
 
 def command_steps(cfg: PolicyConfig, actions) -> dict:
@@ -160,7 +219,7 @@ def rollout(
         real_robot: feed the commanded action back as the robot state (the paper's real-robot
             mode: no joint encoders); the object pose is still sensed.
         record: also return the Trace.
-        blend: how each plan's actions meet the previous plan's (dexjax.models.policy.BLENDS).
+        blend: how each plan's actions meet the previous plan's (dexjax.evaluate.rollout.BLENDS).
 
     Returns:
         (final carry, Trace or None).
