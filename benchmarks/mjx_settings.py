@@ -352,9 +352,10 @@ def main(argv=None) -> None:
     if directory is None:
         directory = args.demos_cache
         if not (directory / "index.json").is_file():
+            from dexjax.retarget import retarget_batch
             from dexjax.sim.demos import DemosConfig, make_demos
 
-            make_demos(DemosConfig(num=args.num_demos), directory)
+            make_demos(DemosConfig(num=args.num_demos), directory, retarget_batch)
     demos = load_demo_set(directory)
     n, T = demos.actions.shape[:2]
     batch = args.batch or n

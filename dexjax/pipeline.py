@@ -24,13 +24,14 @@ from typing import Callable, Sequence
 import numpy as np
 
 from dexjax.configs import save_json, to_dict
-from dexjax.data.prior import build_prior
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import EpochEvaluator, run_evaluation
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.presets import HEADS, QuickstartConfig
 from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
+from dexjax.retarget import retarget_batch
+from dexjax.retarget.prior import build_prior
 from dexjax.sim.demos import load_demos, make_demos, plot_demos, task_config
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy import PolicyTrainConfig, train_policy
@@ -126,7 +127,7 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
 
     t0 = _stage(log, "demos: simulated demonstrator -> retarget -> filter -> DTW -> validate")
     if not (out / "demos" / "index.json").exists():
-        make_demos(cfg.demos, out / "demos", log=log)
+        make_demos(cfg.demos, out / "demos", retarget_batch, log=log)
         timings["demos_s"] = time.perf_counter() - t0
         inputs["demos"] = {}  # simulated: made from the config alone
     demos, index = load_demos(out / "demos")

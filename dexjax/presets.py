@@ -8,10 +8,10 @@ from __future__ import annotations
 import dataclasses
 
 from dexjax.data.generator import GeneratorConfig
-from dexjax.data.prior import PriorBuildConfig
 from dexjax.evaluate.backends import EvalConfig
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
+from dexjax.retarget.prior import PriorBuildConfig
 from dexjax.sim.demos import DemosConfig
 from dexjax.train.policy import PolicyTrainConfig
 from dexjax.train.vae import TrainConfig

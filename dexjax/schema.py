@@ -160,8 +160,8 @@ RUN = Column("run", "", "the run's folder relative to the opened results folder"
 # ------------------------------------------------------------------ kept episodes (rollouts/*.npz)
 # The keys of a kept episode's file (dexjax.evaluate.backends.save_rollout) and of the LeRobot
 # export's ``dexjax/`` columns. They still carry the names files had before this schema, which
-# dexjax/data/lerobot.py exports: ROLLOUT_POLICY is the row's CONFIG, ROLLOUT_NOISE its NOISE,
-# ROLLOUT_FINAL_DIST its FINAL_DIST. To be renamed with lerobot.py and its tests.
+# dexjax/lerobot/ exports: ROLLOUT_POLICY is the row's CONFIG, ROLLOUT_NOISE its NOISE,
+# ROLLOUT_FINAL_DIST its FINAL_DIST. To be renamed with dexjax/lerobot/ and its tests.
 ROLLOUT_POLICY = Column("policy", "", "the CONFIG of the evaluation the episode belongs to")
 ROLLOUT_NOISE = Column("noise_scale", "x sigma", "the NOISE of the evaluation")
 ROLLOUT_FINAL_DIST = Column("final_distance_m", "m", "the episode's FINAL_DIST")

@@ -96,15 +96,16 @@ def test_record_config_and_cli_errors(tmp_path, capsys):
 
 def test_end_to_end_recording_to_policy_data(recorded, tmp_path):
     """synthetic recording -> `dexjax record` (fixture) -> `dexjax retarget` -> resample, filter,
-    DTW (dexjax.sim.demos.preprocess) -> Demo replayed on C MuJoCo -> policy training data.
+    DTW (dexjax.data.preprocess) -> Demo replayed on C MuJoCo -> policy training data.
 
     The synthetic hand does not grasp the cube, so the demo would fail the dataset's lift
     validation; what is checked is that every stage accepts the recorded file unchanged."""
     pytest.importorskip("dexjax.sim.demos")
     pytest.importorskip("dexjax.commands.retarget")
     from dexjax.data.containers import Demo, Trajectory
+    from dexjax.data.preprocess import preprocess
     from dexjax.sim.cenv import CEnv
-    from dexjax.sim.demos import DemosConfig, check_demo, check_motion, preprocess
+    from dexjax.sim.demos import DemosConfig, check_demo, check_motion
     from dexjax.spaces import ACTION_DIM
     from dexjax.train.policy import make_normalizer, make_policy_data
 
@@ -121,7 +122,7 @@ def test_end_to_end_recording_to_policy_data(recorded, tmp_path):
     traj2 = dataclasses.replace(traj, actions=traj.actions[:half],
                                 extras={k: v[:half] for k, v in traj.extras.items()})
     acts, objs, _, _ = preprocess([traj, traj2], [motion.object_pose, motion.object_pose[:half]],
-                                  dcfg)
+                                  dcfg.preprocessing)
     env = CEnv(dcfg.demonstrator.env)
     robot, _, metrics = env.replay(acts[0], cube_pos=objs[0][0, :3], start=acts[0][0])
     assert not metrics["nan"]

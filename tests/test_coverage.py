@@ -185,8 +185,8 @@ def _demo_folder(path, actions_passed, actions_failed):
 
 def test_prior_build_writes_coverage_with_and_without_demos(tmp_path, monkeypatch, capsys):
     from dexjax.cli import main
-    from dexjax.data import prior as P
     from dexjax.data.windows import load_prior
+    from dexjax.retarget import prior as P
 
     monkeypatch.setattr(P, "_default_retarget", _stand_in_retarget)
     flags = ["--gen.num-sequences", "6", "--gen.seq-len", "40", "--val-fraction", "0.34"]

@@ -12,10 +12,10 @@ import pytest
 from dexjax.data import generator
 from dexjax.data.coverage import coverage_report
 from dexjax.data.generator import GeneratorConfig
-from dexjax.data.prior import PriorBuildConfig, build_prior
 from dexjax.data.windows import load_prior
 from dexjax.hand.kinematics import load_hand
 from dexjax.retarget import retarget_batch, robot_reference
+from dexjax.retarget.prior import PriorBuildConfig, build_prior
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import (
     PHASES,

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
+from dexjax.data.preprocess import mean_start_action, preprocess
+from dexjax.retarget import retarget_batch
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demonstrator import (
     PHASES,
@@ -20,8 +22,6 @@ from dexjax.sim.demos import (
     check_demo,
     check_motion,
     load_demos,
-    mean_start_action,
-    preprocess,
     write_dataset,
 )
 from dexjax.spaces import FINGER_KEYPOINTS, FINGERS
@@ -231,12 +231,12 @@ def test_preprocess_undoes_a_known_time_warp():
     trajs = [Trajectory(motion(u), 25.0, meta={"name": n}) for u, n in ((u_fast, "a"),
                                                                        (u_slow, "b"))]
     objs = [np.tile([0, 0, 0.05, 1.0, 0, 0, 0], (t.num_frames, 1)) for t in trajs]
-    acts, obj, filtered, al = preprocess(trajs, objs, cfg)
+    acts, obj, filtered, al = preprocess(trajs, objs, cfg.preprocessing)
     assert len(acts[0]) == len(acts[1]) == len(obj[0]) == len(obj[1])
     assert abs(len(filtered[0]) - 120) <= 1 and abs(len(filtered[1]) - 180) <= 1  # 25 -> 30 fps
     assert np.abs(acts[0][:, 5] - acts[1][:, 5]).max() < 0.1
     with pytest.raises(ValueError, match=r"demo 'a': object_pose has 99 frames and actions 100"):
-        preprocess(trajs, [objs[0][:99], objs[1]], cfg)
+        preprocess(trajs, [objs[0][:99], objs[1]], cfg.preprocessing)
 
 
 def test_mean_start_action_is_a_rotation():
@@ -268,12 +268,13 @@ def test_make_demos_small_dataset(tmp_path):
     tolerance; the pipeline is deterministic), so some demos pass and some fail."""
     from dexjax.sim.demos import make_demos, task_config
 
-    first = make_demos(DemosConfig(num=3), tmp_path / "default", log=lambda *_: None)
+    quiet = lambda *_: None
+    first = make_demos(DemosConfig(num=3), tmp_path / "default", retarget_batch, log=quiet)
     errs = sorted(r["replay_error"] for r in first["demos"] if r["lifted"] and not r["nan"])
     assert len(errs) >= 2 and errs[0] < errs[-1], first["demos"]
     tol = 0.5 * (errs[0] + errs[-1])
     tmp_path = tmp_path / "tight"
-    idx = make_demos(DemosConfig(num=3, validate_tol=tol), tmp_path, log=lambda *_: None)
+    idx = make_demos(DemosConfig(num=3, validate_tol=tol), tmp_path, retarget_batch, log=quiet)
     assert 1 <= idx["num_passed"] < 3
     assert [r["passed"] for r in idx["demos"]] == [
         r["lifted"] and not r["nan"] and r["replay_error"] < tol for r in first["demos"]

@@ -1,4 +1,4 @@
-"""LeRobotDataset v3.0 out and in (dexjax.data.lerobot, `dexjax export / import lerobot`).
+"""LeRobotDataset v3.0 out and in (dexjax.lerobot, `dexjax export / import lerobot`).
 
 The demos are real physics: the scripted grasp replayed in C MuJoCo (states and object track
 measured before each action), written as a `dexjax demos make` folder. The export is read back
@@ -11,8 +11,10 @@ import pytest
 
 from dexjax.cli import main
 from dexjax.configs import to_dict
-from dexjax.data import lerobot as lr
 from dexjax.data.containers import Demo
+from dexjax.lerobot.export import demo_episodes, write_lerobot
+from dexjax.lerobot.layout import TASK
+from dexjax.lerobot.load import import_lerobot
 from dexjax.sim.demos import load_demos, write_dataset
 
 pa = pytest.importorskip("pyarrow", reason="pyarrow is in the test extra: pip install -e .[test]")
@@ -89,7 +91,7 @@ def test_the_export_is_a_v3_dataset_read_back_with_pyarrow(demos_dir, exported):
     np.testing.assert_array_equal(state.reshape(-1, 25),
                                   np.float32(np.concatenate([d.robot_state for d in demos])))
     tasks = pq.read_table(exported / "meta" / "tasks.parquet")
-    assert tasks.column("__index_level_0__").to_pylist() == [lr.TASK]
+    assert tasks.column("__index_level_0__").to_pylist() == [TASK]
     assert tasks.column("task_index").to_pylist() == [0]
     stats = json.loads((exported / "meta" / "stats.json").read_text())
     all_actions = np.float32(np.concatenate([d.actions for d in demos])).astype(float)
@@ -138,7 +140,7 @@ def test_another_layout_is_refused_naming_the_feature(exported, tmp_path, change
     shutil.copytree(exported, root)
     write_info(root, change)
     with pytest.raises(ValueError, match=message):
-        lr.import_lerobot(root, tmp_path / "out", log=lambda s: None)
+        import_lerobot(root, tmp_path / "out", log=lambda s: None)
     assert not (tmp_path / "out" / "index.json").exists()
 
 
@@ -165,8 +167,8 @@ def test_lerobots_own_loader_reads_our_export(demos_dir, tmp_path):
     from dexjax.analysis.video import VideoConfig, video_unavailable
 
     video = VideoConfig(width=96, height=64) if video_unavailable() is None else None
-    episodes, fps, env_cfg = lr.demo_episodes(demos_dir)
-    lr.write_lerobot(tmp_path / "ds", episodes, fps, env_cfg, video, log=lambda s: None)
+    episodes, fps, env_cfg = demo_episodes(demos_dir)
+    write_lerobot(tmp_path / "ds", episodes, fps, env_cfg, video, log=lambda s: None)
     # pyav: torchcodec, the default, needs the FFmpeg shared libraries of the system
     ds = LeRobotDataset("dexjax/test", root=tmp_path / "ds", video_backend="pyav")
     demos, _ = load_demos(demos_dir)
@@ -181,7 +183,7 @@ def test_lerobots_own_loader_reads_our_export(demos_dir, tmp_path):
         assert int(first["frame_index"]) == 0 and int(last["frame_index"]) == d.num_frames - 1
         np.testing.assert_array_equal(first["action"].numpy(), np.float32(d.actions[0]))
         np.testing.assert_array_equal(last["action"].numpy(), np.float32(d.actions[-1]))
-        assert first["task"] == lr.TASK
+        assert first["task"] == TASK
         if video is not None:
             assert tuple(last["observation.images.front"].shape) == (3, 64, 96)
         lo += d.num_frames

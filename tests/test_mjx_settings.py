@@ -79,9 +79,10 @@ def test_default_settings_keep_the_demos_verdicts(tmp_path):
     twice) under the default settings: the same lifted / placed / NaN verdicts."""
     import mjx_settings as S
 
+    from dexjax.retarget import retarget_batch
     from dexjax.sim.demos import DemosConfig, make_demos, read_index
 
-    make_demos(DemosConfig(num=2), tmp_path, log=lambda *_: None)
+    make_demos(DemosConfig(num=2), tmp_path, retarget_batch, log=lambda *_: None)
     demos = S.load_demo_set(tmp_path)
     ref = S.c_verdicts(demos)
     records = read_index(tmp_path)["demos"]

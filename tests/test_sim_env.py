@@ -124,9 +124,10 @@ MJX is scored as it would be in C MuJoCo."""
 
 @pytest.mark.slow
 def test_mjx_and_c_replays_of_demos_end_together(tmp_path):
+    from dexjax.retarget import retarget_batch
     from dexjax.sim.demos import DemosConfig, make_demos
 
-    make_demos(DemosConfig(num=3), tmp_path)
+    make_demos(DemosConfig(num=3), tmp_path, retarget_batch)
     f_mjx, met_mjx, f_c, met_c = replay_demos_both_backends(tmp_path)
     dist = np.linalg.norm(f_mjx - f_c, axis=1)
     print("MJX vs C final cube distance (mm):", np.round(dist * 1000, 2))

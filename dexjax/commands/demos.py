@@ -30,10 +30,11 @@ def register(subparsers) -> None:
 
 
 def _make(args: argparse.Namespace) -> int:
+    from dexjax.retarget import retarget_batch
     from dexjax.sim.demos import DemosConfig, make_demos
 
     cfg = dataclass_from_args(DemosConfig(), args)
-    index = make_demos(cfg, args.out)
+    index = make_demos(cfg, args.out, retarget_batch)
     _print_table(index)
     return 0 if index["num_passed"] > 0 else 1
 

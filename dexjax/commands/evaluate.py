@@ -18,6 +18,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from dexjax import schema as S
 from dexjax.commands import add_config_flags, existing_path, output_folder
 from dexjax.configs import UsageError, dataclass_from_args
 
@@ -74,23 +75,9 @@ def main(args: argparse.Namespace) -> int:
     env_cfg = dataclasses.replace(env_cfg, noise_scale=noise)
     config = args.name or policy.cfg.policy.head
     _, agg = run_evaluation(policy, env_cfg, eval_cfg, args.out, config=config)
-    print(
-        format_table(
-            agg,
-            [
-                "config",
-                "noise",
-                "backend",
-                "episodes",
-                "nan_episodes",
-                "final_dist_m",
-                "final_dist_m_lo",
-                "final_dist_m_hi",
-                "success_rate",
-                "lifted_rate",
-            ],
-        )
-    )
+    print(format_table(agg, [S.CONFIG, S.NOISE, S.BACKEND, S.EPISODES, S.NAN_EPISODES,
+                             S.FINAL_DIST, S.FINAL_DIST_LO, S.FINAL_DIST_HI, S.SUCCESS_RATE,
+                             S.LIFTED_RATE, *S.MOTION_COLUMNS]))
     if args.video:
         for path in write_videos(args.out, config, args.video, policy.cfg.policy.head, env_cfg):
             print(f"video: {path}")
@@ -119,8 +106,8 @@ def write_videos(out: str, config: str, k: int, head: str, env_cfg) -> list:
 
     kept = evaluation_rollouts(out, config, env_cfg)
     for r in kept:
-        r.meta["policy"] = head
-    chosen = [kept[i] for i in pick_mixed([bool(r.meta.get("success")) for r in kept], k)]
+        r.meta[S.ROLLOUT_POLICY] = head
+    chosen = [kept[i] for i in pick_mixed([bool(r.meta.get(S.SUCCESS)) for r in kept], k)]
     return rollout_videos(chosen, Path(out) / "videos")
 
 

@@ -4,7 +4,7 @@
     dexjax export lerobot --rollouts results/quickstart/eval --out DIR   # kept evaluation episodes
     dexjax import lerobot DIR --out DEMOS [--preprocess]                 # a dexjax demos folder
 
-The dataset's layout and its units are in dexjax.data.lerobot. The export renders the episodes
+The dataset's layout and its units are in dexjax.lerobot. The export renders the episodes
 as videos/observation.images.<camera>/ where an offscreen renderer runs (else it says so in one
 line and writes the numbers alone; --no-video skips it).
 """
@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     fmt = imp.add_subparsers(dest="import_format", required=True)
     p = fmt.add_parser("lerobot", help="a LeRobotDataset v3.0 of a hand of dexjax's layout",
                        description="Reads observation.state [25], observation.object_pose [7] "
-                       "and action [25] (dexjax.data.lerobot), checks and validates the "
+                       "and action [25] (dexjax.lerobot), checks and validates the "
                        "episodes as `dexjax demos make` does, and writes a demos folder.")
     p.add_argument("dir", type=existing_path, help="the LeRobot dataset folder")
     p.add_argument("--out", required=True, type=output_folder, help="the demos folder to write")
@@ -52,7 +52,7 @@ def register(subparsers) -> None:
 
 def export_lerobot(args: argparse.Namespace) -> int:
     from dexjax.analysis.video import VideoConfig, video_unavailable
-    from dexjax.data.lerobot import demo_episodes, rollout_episodes, write_lerobot
+    from dexjax.lerobot.export import demo_episodes, rollout_episodes, write_lerobot
 
     if args.demos is not None:
         episodes, fps, env_cfg = demo_episodes(args.demos)
@@ -72,7 +72,7 @@ def export_lerobot(args: argparse.Namespace) -> int:
 
 def import_lerobot(args: argparse.Namespace) -> int:
     from dexjax.commands.demos import _print_table
-    from dexjax.data.lerobot import import_lerobot as run
+    from dexjax.lerobot.load import import_lerobot as run
 
     index = run(args.dir, args.out, preprocess=args.preprocess)
     _print_table(index)

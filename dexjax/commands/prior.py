@@ -10,7 +10,7 @@ from dexjax.configs import dataclass_from_args
 
 
 def register(subparsers) -> None:
-    from dexjax.data.prior import PriorBuildConfig
+    from dexjax.retarget.prior import PriorBuildConfig
 
     parser = subparsers.add_parser("prior", help="build or inspect the motion prior")
     sub = parser.add_subparsers(dest="prior_command", required=True)
@@ -28,7 +28,7 @@ def register(subparsers) -> None:
 
 
 def _build(args) -> int:
-    from dexjax.data.prior import PriorBuildConfig, build_prior
+    from dexjax.retarget.prior import PriorBuildConfig, build_prior
 
     cfg = dataclass_from_args(PriorBuildConfig(), args)
     demo_joints = _demo_joints(args.demos) if args.demos else None  # before the long build

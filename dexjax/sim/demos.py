@@ -2,16 +2,11 @@
 
 Path of every demo (simulated or recorded alike, from a HandMotion with an object track):
 
-1. retarget (dexjax.retarget, batched) -> 25-D actions at the recording rate (25 fps);
-2. resample to 30 fps (dexjax.data.resample: linear, rot6d re-orthonormalised; object
-   quaternions by slerp);
-3. low-pass filter: centred moving average of ``filter_window`` frames at 30 fps, edge mode
-   "shrink" (dexjax.data.filters: the first and last frames are kept, so start and end poses do
-   not move); object positions likewise, object quaternions averaged then normalised;
-4. DTW (dexjax.data.dtw.align_to_reference) onto the medoid demo (the one with the smallest
-   summed length-normalised DTW cost to the others), on z-scored hand joints and wrist
-   positions; every channel, the object track too, is resampled along one smooth, strictly
-   monotone time map that never jumps more than the raw demos do;
+1. retarget (dexjax.retarget.retarget_batch, given by the caller) -> 25-D actions at the
+   recording rate (25 fps);
+2.-4. preprocess (dexjax.data.preprocess): resample to 30 fps, low-pass filter (a centred moving
+   average of ``filter_window`` frames that keeps the start and end poses), DTW onto the medoid
+   demo along one smooth, strictly monotone time map that never jumps more than the raw demos;
 5. validation: each processed demo is replayed open loop on C MuJoCo from its own first action
    with the cube at its recorded start. It passes when the physics stays finite, the cube is
    lifted and its final replayed position is within ``validate_tol`` of the recorded final
@@ -35,17 +30,33 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
+from dexjax.data.preprocess import (
+    PreprocessConfig,
+    check_finite_frames,
+    demo_error,
+    mean_start_action,
+    preprocess,
+)
+from dexjax.hand.kinematics import forward_kinematics, load_hand
 from dexjax.progress import progress
 from dexjax.results import atomic_write_text, savefig
 from dexjax.sim.cenv import CEnv
-from dexjax.sim.demonstrator import DemonstratorConfig, demonstrate, record_object_track
+from dexjax.sim.demonstrator import (
+    DemonstratorConfig,
+    demonstrate,
+    record_object_track,
+    robot_hand_frame,
+)
 from dexjax.sim.task import EnvConfig
+from dexjax.spaces import NUM_HAND_JOINTS
 
 INDEX = "index.json"
 
@@ -78,6 +89,11 @@ class DemosConfig:
     min_frames: int = 30
     max_nan_fraction: float = 0.1
 
+    @property
+    def preprocessing(self) -> PreprocessConfig:
+        """Steps 2-4's settings (dexjax.data.preprocess)."""
+        return PreprocessConfig(self.fps, self.filter_window, self.dtw_band)
+
     def __post_init__(self):
         if not (isinstance(self.num, int) and self.num >= 1):
             raise ValueError(f"DemosConfig.num is {self.num!r}; expected an int >= 1")
@@ -98,19 +114,6 @@ class DemosConfig:
                              "expected in [0, 1)")
 
 
-def _bad(name: str, field: str, what: str) -> ValueError:
-    return ValueError(f"demo {name!r}: {field} {what}")
-
-
-def _check_finite(name: str, field: str, x: np.ndarray) -> None:
-    x = np.asarray(x, float)
-    bad = ~np.isfinite(x.reshape(len(x), -1)).all(axis=1)
-    if bad.any():
-        frames = np.nonzero(bad)[0]
-        raise _bad(name, field, f"has NaN or infinite values at {len(frames)} frames (first "
-                   f"{frames[:5].tolist()}); expected finite values")
-
-
 def check_motion(motion: HandMotion, fps: float, min_frames: int,
                  max_nan_fraction: float = 0.1) -> None:
     """Raise ValueError naming the demo and field unless a recorded motion can be processed.
@@ -120,21 +123,21 @@ def check_motion(motion: HandMotion, fps: float, min_frames: int,
     """
     name = motion.meta.get("name", "?")
     if not math.isclose(float(motion.fps), fps):
-        raise _bad(name, "fps", f"is {motion.fps}; expected {fps:g} (the recording rate)")
+        raise demo_error(name, "fps", f"is {motion.fps}; expected {fps:g} (the recording rate)")
     if motion.num_frames < min_frames:
-        raise _bad(name, "keypoints", f"has {motion.num_frames} frames; expected at least "
+        raise demo_error(name, "keypoints", f"has {motion.num_frames} frames; expected at least "
                    f"{min_frames} (too short)")
     if motion.object_pose is None:
-        raise _bad(name, "object_pose", "is missing; expected a [T, 7] object track")
+        raise demo_error(name, "object_pose", "is missing; expected a [T, 7] object track")
     if len(motion.object_pose) != motion.num_frames:
-        raise _bad(name, "object_pose", f"has {len(motion.object_pose)} frames and keypoints "
+        raise demo_error(name, "object_pose", f"has {len(motion.object_pose)} frames and keypoints "
                    f"{motion.num_frames}; expected equal lengths")
-    _check_finite(name, "wrist_pos", motion.wrist_pos)
-    _check_finite(name, "wrist_quat", motion.wrist_quat)
-    _check_finite(name, "object_pose", motion.object_pose)
+    check_finite_frames(name, "wrist_pos", motion.wrist_pos)
+    check_finite_frames(name, "wrist_quat", motion.wrist_quat)
+    check_finite_frames(name, "object_pose", motion.object_pose)
     nan_frames = ~np.isfinite(np.asarray(motion.keypoints).reshape(motion.num_frames, -1)).all(1)
     if nan_frames.mean() > max_nan_fraction:
-        raise _bad(name, "keypoints", f"has {int(nan_frames.sum())} of {motion.num_frames} "
+        raise demo_error(name, "keypoints", f"has {int(nan_frames.sum())} of {motion.num_frames} "
                    f"frames with NaN; expected at most {max_nan_fraction:.0%}")
 
 
@@ -144,89 +147,40 @@ def check_demo(demo: Demo, fps: float = 30.0, min_frames: int = 2) -> None:
     checked by the Demo container itself)."""
     name = demo.meta.get("name", "?")
     if not math.isclose(float(demo.fps), fps):
-        raise _bad(name, "fps", f"is {demo.fps}; expected {fps:g} (the control rate)")
+        raise demo_error(name, "fps", f"is {demo.fps}; expected {fps:g} (the control rate)")
     if demo.num_frames < min_frames:
-        raise _bad(name, "actions", f"has {demo.num_frames} frames; expected at least "
+        raise demo_error(name, "actions", f"has {demo.num_frames} frames; expected at least "
                    f"{min_frames} (too short)")
     for field in ("actions", "robot_state", "object_pose"):
-        _check_finite(name, field, getattr(demo, field))
+        check_finite_frames(name, field, getattr(demo, field))
 
 
-def _filter_pose7(pose: np.ndarray, window: int) -> np.ndarray:
-    from dexjax.data.filters import moving_average
-    from dexjax.data.resample import align_quat_signs
-
-    pos = moving_average(pose[:, :3], window, edge="shrink")
-    q = moving_average(align_quat_signs(pose[:, 3:7]), window, edge="shrink")
-    return np.concatenate([pos, q / np.linalg.norm(q, axis=1, keepdims=True)], axis=1)
+Retarget = Callable[[list[HandMotion]], list[Trajectory]]
+"""Human motions -> robot trajectories (dexjax.retarget.retarget_batch), given to ``make_demos``
+by its caller: sim/ sits beside retarget/, not above it (DESIGN.md)."""
 
 
-def preprocess(trajectories: list[Trajectory], object_poses: list[np.ndarray],
-               cfg: DemosConfig):
-    """Steps 2-4: resample, filter and DTW-align.
-
-    Args:
-        trajectories: retargeted actions, each [T_i, 25] at its fps.
-        object_poses: object tracks [T_i, 7] at the same fps.
-        cfg: settings.
-
-    Returns:
-        (actions list of [T_ref, 25], object poses list of [T_ref, 7], filtered-but-unaligned
-        actions list of [T'_i, 25], the dtw Alignment).
-    """
-    from dexjax.data.dtw import align_to_reference
-    from dexjax.data.filters import filter_actions
-    from dexjax.data.resample import orthonormalize_actions, resample_actions, resample_pose7
-
-    acts, objs = [], []
-    for traj, obj in zip(trajectories, object_poses):
-        name = traj.meta.get("name", "?")
-        if len(obj) != traj.num_frames:
-            raise _bad(name, "object_pose", f"has {len(obj)} frames and actions "
-                       f"{traj.num_frames}; expected equal lengths")
-        _check_finite(name, "actions", traj.actions)
-        a = resample_actions(np.asarray(traj.actions), traj.fps, cfg.fps)
-        o = resample_pose7(np.asarray(obj, float), traj.fps, cfg.fps)
-        acts.append(filter_actions(a, cfg.filter_window, edge="shrink"))
-        objs.append(_filter_pose7(o, cfg.filter_window))
-    feats = [a[:, 0:19] for a in acts]
-    pooled = np.concatenate(feats)
-    mean, std = pooled.mean(0), np.maximum(pooled.std(0), 1e-2)
-    feats = [(f - mean) / std for f in feats]
-    seqs = [np.concatenate([a, o], axis=1) for a, o in zip(acts, objs)]
-    al = align_to_reference(seqs, feats, reference="medoid", band=cfg.dtw_band)
-    out_a = [orthonormalize_actions(s[:, :25]) for s in al.aligned]
-    out_o = []
-    for s in al.aligned:
-        q = s[:, 28:32]  # signs aligned in _filter_pose7, so interpolating them is meaningful
-        out_o.append(np.concatenate([s[:, 25:28], q / np.linalg.norm(q, axis=1, keepdims=True)], 1))
-    return out_a, out_o, acts, al
-
-
-def mean_start_action(actions0: np.ndarray) -> np.ndarray:
-    """Mean of first actions [n, 25], its rot6d re-orthonormalised -> [25]."""
-    from dexjax.data.resample import orthonormalize_actions
-
-    return orthonormalize_actions(np.mean(actions0, axis=0)[None])[0]
-
-
-def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
+def make_demos(cfg: DemosConfig, out_dir: str | Path, retarget: Retarget, log=print) -> dict:
     """Make, preprocess, validate and write the demo dataset (see the module docstring).
     Progress of the per-demo steps goes to stderr (dexjax.progress).
+
+    Args:
+        cfg: the dataset's settings.
+        out_dir: the folder to write.
+        retarget: step 1 (dexjax.retarget.retarget_batch).
 
     Returns:
         The index (also written to ``<out_dir>/index.json``).
     """
-    from dexjax.hand.kinematics import load_hand
-    from dexjax.retarget import retarget_batch, robot_reference
-
     out = Path(out_dir)
     (out / "raw").mkdir(parents=True, exist_ok=True)
     dcfg = cfg.demonstrator
-    robot_frame = np.asarray(robot_reference(load_hand()).frame, float)
+    hand = load_hand()
+    robot_frame = robot_hand_frame(np.asarray(forward_kinematics(
+        hand, jnp.zeros(NUM_HAND_JOINTS, hand.lower.dtype))))
     motions = [demonstrate(dcfg, cfg.seed + i, robot_frame) for i in range(cfg.num)]
     log(f"made {len(motions)} human demonstrations; retargeting")
-    trajs = retarget_batch(motions)
+    trajs = retarget(motions)
     env = CEnv(dcfg.env)
     with progress(len(motions), "demos: object tracks", unit="demos") as bar:
         tracked = []
@@ -239,7 +193,7 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, log=print) -> dict:
     names = [m.meta["name"] for m in motions]
     for name, t in zip(names, trajs):
         t.meta["name"] = name
-    acts, objs, _unaligned, al = preprocess(trajs, [m.object_pose for m in motions], cfg)
+    acts, objs, _unaligned, al = preprocess(trajs, [m.object_pose for m in motions], cfg.preprocessing)
     log(f"aligned to the medoid {names[al.reference]} ({len(acts[0])} frames at {cfg.fps:g} fps)")
 
     env = CEnv(dcfg.env)

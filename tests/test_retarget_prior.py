@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from dexjax.data import prior as P
 from dexjax.data.containers import HandMotion, Trajectory
 from dexjax.data.generator import GeneratorConfig
-from dexjax.data.windows import load_prior, window_starts
 from dexjax.data.handframe import quat_to_matrix_np
+from dexjax.data.windows import load_prior, window_starts
+from dexjax.retarget import prior as P
 
 
 def _rot6d(q):

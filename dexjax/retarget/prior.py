@@ -23,11 +23,15 @@ from dexjax.configs import to_dict
 from dexjax.data.containers import HandMotion, Trajectory
 from dexjax.data.coverage import check_joints, coverage_report
 from dexjax.data.generator import GeneratorConfig, generate_motions
+from dexjax.data.loaders.arctic import load_arctic_processed, load_arctic_raw
+from dexjax.data.loaders.dexycb import load_dexycb
+from dexjax.data.loaders.grab import load_grab
 from dexjax.data.resample import resample_motion
 from dexjax.data.windows import PriorDataset, compute_stats, save_prior, split_by_sequence
 from dexjax.data.workspace import WorkspaceConfig, place_in_workspace
 from dexjax.progress import progress
 from dexjax.retarget.config import RetargetConfig
+from dexjax.retarget.pipeline import retarget_batch
 
 PRIOR_FPS = 30.0
 RetargetFn = Callable[[Sequence[HandMotion], RetargetConfig], list[Trajectory]]
@@ -93,14 +97,11 @@ def load_sources(cfg: PriorBuildConfig) -> dict[str, list[HandMotion]]:
     if cfg.use_generator:
         out["generator"] = generate_motions(cfg.gen, cfg.seed)
     if cfg.dexycb:
-        from dexjax.data.loaders.dexycb import load_dexycb
         out["dexycb"] = load_dexycb(cfg.dexycb, camera=cfg.dexycb_camera or None)
     if cfg.arctic:
-        from dexjax.data.loaders.arctic import load_arctic_processed, load_arctic_raw
         out["arctic"] = (load_arctic_processed(cfg.arctic) if cfg.arctic_mode == "processed"
                          else load_arctic_raw(cfg.arctic, cfg.mano_model or None))
     if cfg.grab:
-        from dexjax.data.loaders.grab import load_grab
         out["grab"] = load_grab(cfg.grab, cfg.mano_model or None)
     return out
 
@@ -120,16 +121,11 @@ def valid_runs(valid: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def _default_retarget(motions, rcfg):
-    from dexjax.retarget import pipeline
-    return pipeline.retarget_batch(motions, rcfg)
-
-
 def retarget_in_batches(motions: list[HandMotion], cfg: PriorBuildConfig,
                         retarget_fn: RetargetFn | None = None) -> list[Trajectory]:
     """Retarget motions in batches of similar length (fewer padded frames); input order kept.
     Progress in frames per batch goes to stderr (dexjax.progress)."""
-    fn = retarget_fn or _default_retarget
+    fn = retarget_fn or retarget_batch
     order = np.argsort([m.num_frames for m in motions], kind="stable")
     out: list[Trajectory | None] = [None] * len(motions)
     bs = cfg.retarget_batch_size
