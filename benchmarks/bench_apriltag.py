@@ -9,7 +9,7 @@ the median / p90 pose errors of the moving tags against ground truth, binned by 
 
 CPU only (OpenCV); the numbers depend on the load of the machine: the load average is printed.
 Ends with one JSON line (benchmarks/common.py): ours = frames/s of the default configuration
-(dexjax.acquisition.apriltag.DetectorConfig()), each other configuration a baseline ("none" is
+(dexjax.acquisition.tag_detect.DetectorConfig()), each other configuration a baseline ("none" is
 OpenCV's out-of-the-box ArucoDetector: no corner refinement), accuracy per configuration.
 """
 
@@ -25,28 +25,31 @@ import cv2
 import numpy as np
 from common import print_result
 
-from dexjax.acquisition import apriltag as at
+from dexjax.acquisition import camera as cam
+from dexjax.acquisition import geometry as geo
 from dexjax.acquisition import kalman as kf
 from dexjax.acquisition import synthetic as sy
+from dexjax.acquisition import tag_detect as td
+from dexjax.acquisition import tag_track as tk
 
 _CV_THRESH = dict(thresh_win_min=3, thresh_win_max=23, thresh_win_step=10)  # OpenCV's defaults
 METHODS = {
-    "subpix+edges (default)": at.DetectorConfig(),
-    "subpix+edges, 3 thresh scales": at.DetectorConfig(**_CV_THRESH),
-    "subpix tuned (win 5, rel 1.0)": at.DetectorConfig(edge_refine=False),
-    "subpix, all OpenCV defaults": at.DetectorConfig(edge_refine=False, subpix_rel_win=0.3,
+    "subpix+edges (default)": td.DetectorConfig(),
+    "subpix+edges, 3 thresh scales": td.DetectorConfig(**_CV_THRESH),
+    "subpix tuned (win 5, rel 1.0)": td.DetectorConfig(edge_refine=False),
+    "subpix, all OpenCV defaults": td.DetectorConfig(edge_refine=False, subpix_rel_win=0.3,
                                                      subpix_max_iter=30, subpix_eps=0.1,
                                                      **_CV_THRESH),
-    "none+edges": at.DetectorConfig(refine="none"),
-    "none": at.DetectorConfig(refine="none", edge_refine=False),
-    "apriltag": at.DetectorConfig(refine="apriltag", edge_refine=False, **_CV_THRESH),
+    "none+edges": td.DetectorConfig(refine="none"),
+    "none": td.DetectorConfig(refine="none", edge_refine=False),
+    "apriltag": td.DetectorConfig(refine="apriltag", edge_refine=False, **_CV_THRESH),
 }
 
 
 def run_method(name, dcfg, frames, truth, layout, intr, n_frames, repeats) -> dict:
     """Time ``repeats`` passes over the frames (the fastest counts: the machine is shared);
     print one line and return fps, the pose errors (mm, deg) and the missed detections."""
-    det = at.Detector(dcfg)
+    det = td.Detector(dcfg)
     ids = (layout.wrist_id, layout.object_id)
     t_det = np.inf
     for _ in range(repeats):
@@ -56,7 +59,7 @@ def run_method(name, dcfg, frames, truth, layout, intr, n_frames, repeats) -> di
             d = det(frames[f])
             for i in ids:
                 if i in d:
-                    poses[i][f] = at.tag_pose(d[i], layout.size_of(i), intr)
+                    poses[i][f] = tk.tag_pose(d[i], layout.size_of(i), intr)
         t_det = min(t_det, time.perf_counter() - t0)
     # causal filter (the real-time path) on the wrist track, cost per frame
     times = truth.times[:n_frames]
@@ -70,7 +73,7 @@ def run_method(name, dcfg, frames, truth, layout, intr, n_frames, repeats) -> di
         ok = np.isfinite(poses[i][:, 0, 0])
         ref = truth.cam_tag[i][:n_frames]
         et.append(np.linalg.norm(poses[i][ok, :3, 3] - ref[ok, :3, 3], axis=1))
-        er.append(np.degrees(at.rotation_angle_between(poses[i][ok, :3, :3], ref[ok, :3, :3])))
+        er.append(np.degrees(geo.rotation_angle_between(poses[i][ok, :3, :3], ref[ok, :3, :3])))
         dist.append(np.linalg.norm(ref[ok, :3, 3], axis=1))
     et, er, dist = (np.concatenate(x) for x in (et, er, dist))
     missed = 2 * n_frames - et.shape[0]
@@ -102,12 +105,12 @@ def main(argv=None):
         cv2.setNumThreads(args.threads)
     cfg = sy.SyntheticConfig(num_frames=args.frames, noise_std=args.noise, blur_sigma=args.blur,
                              seed=args.seed)
-    layout = at.TagLayout()
+    layout = geo.TagLayout()
     truth = sy.ground_truth(cfg, layout)
     frames = list(sy.render_frames(cfg, truth, layout))
     if args.mjpg:
         with tempfile.TemporaryDirectory() as d:
-            frames = list(at.read_video(sy.write_video(os.path.join(d, "v.avi"), frames, cfg.fps)))
+            frames = list(cam.read_video(sy.write_video(os.path.join(d, "v.avi"), frames, cfg.fps)))
     intr = cfg.intrinsics()
     device = (f"CPU {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
               f"OpenCV {cv2.__version__} ({cv2.getNumThreads()} threads)")

@@ -5,9 +5,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dexjax.acquisition import apriltag as at
+from dexjax.acquisition import camera as cam
+from dexjax.acquisition import geometry as geo
 from dexjax.acquisition import kalman as kf
 from dexjax.acquisition import synthetic as sy
+from dexjax.acquisition import tag_detect as td
+from dexjax.acquisition import tag_track as tk
 
 DROPOUT = (30, 10)
 
@@ -18,9 +21,9 @@ def recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("synthetic")
     cfg = sy.SyntheticConfig(num_frames=75, dropouts=(DROPOUT,), seed=3)
     paths = sy.make_recording(out, cfg)
-    layout = at.load_layout(paths["tags"])
-    intr = at.load_intrinsics(paths["camera"])
-    track = at.track_frames(at.read_video(paths["video"]), layout, intr, fps=cfg.fps)
+    layout = geo.load_layout(paths["tags"])
+    intr = cam.load_intrinsics(paths["camera"])
+    track = tk.track_frames(cam.read_video(paths["video"]), layout, intr, fps=cfg.fps)
     return paths, cfg, layout, intr, track, sy.load_truth(paths["truth"])
 
 
@@ -28,7 +31,7 @@ def _tag_errors(track, truth, tag_id):
     est, ref = track.cam_poses[tag_id], truth.cam_tag[tag_id]
     ok = np.isfinite(est[:, 0, 0])
     et = np.linalg.norm(est[ok, :3, 3] - ref[ok, :3, 3], axis=1)
-    er = np.degrees(at.rotation_angle_between(est[ok, :3, :3], ref[ok, :3, :3]))
+    er = np.degrees(geo.rotation_angle_between(est[ok, :3, :3], ref[ok, :3, :3]))
     return et, er, np.linalg.norm(ref[ok, :3, 3], axis=1)
 
 
@@ -46,13 +49,13 @@ def test_tag_pose_accuracy_over_0p3_to_0p8_m(recording):
 
 def test_detected_corners_match_projected_truth(recording):
     paths, cfg, layout, intr, track, truth = recording
-    frames = list(at.read_video(paths["video"]))
-    det = at.Detector()
+    frames = list(cam.read_video(paths["video"]))
+    det = td.Detector()
     errs = []
     for f in (0, 15, 60):
         d = det(frames[f])
         t = truth.cam_tag[layout.object_id][f]
-        ref, _ = cv2.projectPoints(at.tag_object_points(layout.object_size),
+        ref, _ = cv2.projectPoints(geo.tag_object_points(layout.object_size),
                                    cv2.Rodrigues(t[:3, :3])[0], t[:3, 3], intr.k, intr.d)
         errs.append(np.linalg.norm(d[layout.object_id] - ref.reshape(4, 2), axis=1))
     assert np.median(np.concatenate(errs)) < 0.15  # pixels
@@ -92,24 +95,24 @@ def test_video_round_trip(tmp_path):
     cfg = sy.SyntheticConfig(num_frames=4, supersample=1)
     frames = list(sy.render_frames(cfg, sy.ground_truth(cfg)))
     path = sy.write_video(tmp_path / "v.avi", frames, fps=25.0)
-    back = list(at.read_video(path))
+    back = list(cam.read_video(path))
     assert len(back) == 4 and back[0].shape == (720, 1280, 3)
     assert np.mean(np.abs(back[2].astype(float) - frames[2])) < 4.0  # JPEG drops some noise
-    assert at.video_fps(path) == pytest.approx(25.0)
+    assert cam.video_fps(path) == pytest.approx(25.0)
     folder = sy.write_video(tmp_path / "frames", frames, fps=25.0)
-    assert all(np.array_equal(a, b) for a, b in zip(at.read_video(folder), frames))
+    assert all(np.array_equal(a, b) for a, b in zip(cam.read_video(folder), frames))
 
 
 def test_truncated_video_raises_naming_file_and_frame_counts(tmp_path):
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for _ in range(40)]
     path = sy.write_video(tmp_path / "v.avi", frames, fps=25.0)
-    assert len(list(at.read_video(path))) == 40
+    assert len(list(cam.read_video(path))) == 40
     data = path.read_bytes()
     (tmp_path / "cut.avi").write_bytes(data[: len(data) // 2])  # a copy that stopped half way
     with pytest.raises(ValueError, match=r"video .*cut\.avi: read (\d|1\d|2[0-2]) frames but its "
                                          r"container reports 40; the file is truncated"):
-        list(at.read_video(tmp_path / "cut.avi"))
+        list(cam.read_video(tmp_path / "cut.avi"))
 
 
 def test_frame_count_check_warns_when_it_cannot_tell():
@@ -118,14 +121,14 @@ def test_frame_count_check_warns_when_it_cannot_tell():
     for reported in (0.0, -1.0, float("nan")):
         with pytest.warns(RuntimeWarning, match=r"video v\.mp4: the container reports no frame "
                                                 r"count .*read 12 frames"):
-            at.check_frame_count("v.mp4", 12, reported)
+            cam.check_frame_count("v.mp4", 12, reported)
     with pytest.warns(RuntimeWarning, match=r"read 13 frames but its container reports only 12"):
-        at.check_frame_count("v.mp4", 13, 12.0)
+        cam.check_frame_count("v.mp4", 13, 12.0)
     with pytest.raises(ValueError, match=r"v\.mp4: read 11 frames but its container reports 12"):
-        at.check_frame_count("v.mp4", 11, 12.0)
+        cam.check_frame_count("v.mp4", 11, 12.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        at.check_frame_count("v.mp4", 12, 12.0)
+        cam.check_frame_count("v.mp4", 12, 12.0)
 
 
 OPENCV_YAML = """%YAML:1.0
@@ -147,32 +150,32 @@ distortion_coefficients: !!opencv-matrix
 
 def test_intrinsics_files(tmp_path):
     (tmp_path / "cam.yaml").write_text(OPENCV_YAML)
-    intr = at.load_intrinsics(tmp_path / "cam.yaml")
+    intr = cam.load_intrinsics(tmp_path / "cam.yaml")
     assert intr.width == 1280 and intr.height == 720
     np.testing.assert_allclose(intr.k, [[910.5, 0, 641.2], [0, 908.25, 355.0], [0, 0, 1]])
     np.testing.assert_allclose(intr.d, [0.1, -0.2, 0.001, 0.002, 0.05])
     for suffix in (".yaml", ".xml", ".json"):
-        back = at.load_intrinsics(at.save_intrinsics(tmp_path / f"out{suffix}", intr))
+        back = cam.load_intrinsics(cam.save_intrinsics(tmp_path / f"out{suffix}", intr))
         assert back == intr
     (tmp_path / "ros.json").write_text('{"width": 640, "height": 480, "K": [500, 0, 320, 0, 500, '
                                        '240, 0, 0, 1], "D": [0, 0, 0, 0, 0]}')
-    assert at.load_intrinsics(tmp_path / "ros.json").k[0, 2] == 320
+    assert cam.load_intrinsics(tmp_path / "ros.json").k[0, 2] == 320
     (tmp_path / "bad.json").write_text('{"width": 640, "height": 480}')
     with pytest.raises(ValueError, match="no camera matrix"):
-        at.load_intrinsics(tmp_path / "bad.json")
+        cam.load_intrinsics(tmp_path / "bad.json")
 
 
 def test_world_frame_from_one_table_tag_and_layout_checks(recording):
     paths, cfg, layout, intr, track, truth = recording
-    frame = next(iter(at.read_video(paths["video"])))
-    det = at.Detector()(frame)
-    one = at.TagLayout(table=layout.table[:1])
-    w_c = at.camera_in_world([det], one, intr)
+    frame = next(iter(cam.read_video(paths["video"])))
+    det = td.Detector()(frame)
+    one = geo.TagLayout(table=layout.table[:1])
+    w_c = tk.camera_in_world([det], one, intr)
     assert np.linalg.norm(w_c[:3, 3] - truth.world_from_cam[:3, 3]) < 0.005
-    assert at.camera_in_world([{}], layout, intr) is None
+    assert tk.camera_in_world([{}], layout, intr) is None
     with pytest.raises(ValueError, match="not distinct"):
-        at.TagLayout(wrist_id=0)
+        geo.TagLayout(wrist_id=0)
     with pytest.raises(ValueError, match="refine"):
-        at.DetectorConfig(refine="best")
+        td.DetectorConfig(refine="best")
     with pytest.raises(ValueError, match="calibration is for"):
-        at.track_frames([np.zeros((480, 640), np.uint8)], layout, intr)
+        tk.track_frames([np.zeros((480, 640), np.uint8)], layout, intr)

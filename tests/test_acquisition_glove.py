@@ -10,7 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from dexjax.acquisition import glove as gl
+from dexjax.acquisition import glove_packet as gp
+from dexjax.acquisition import glove_recording as gr
+from dexjax.acquisition import glove_stream as gs
 from dexjax.acquisition.synthetic import hand_keypoints
 
 
@@ -25,7 +27,7 @@ def _frame(t, seed=0):
 
 def test_packet_round_trip_gives_wrist_frame_keypoints():
     kp, world, quat = _frame(0.3, seed=4)
-    s = gl.GloveParser().feed(gl.encode_packet(1.25, world, quat), recv_time=99.0)
+    s = gs.GloveParser().feed(gp.encode_packet(1.25, world, quat), recv_time=99.0)
     assert s.t == 1.25
     np.testing.assert_allclose(s.keypoints, kp, atol=1e-9)
     np.testing.assert_allclose(s.hand_pos, world[0])
@@ -39,8 +41,8 @@ def test_axes_change_left_handed_studio_frame():
     r = Rotation.from_quat(quat, scalar_first=True).as_matrix()
     r_studio = m @ r @ m
     q_studio = Rotation.from_matrix(r_studio).as_quat(scalar_first=True)
-    packet = gl.encode_packet(0.0, world @ m.T, q_studio)
-    s = gl.GloveParser(gl.GloveConfig(axes=tuple(map(tuple, m)))).feed(packet)
+    packet = gp.encode_packet(0.0, world @ m.T, q_studio)
+    s = gs.GloveParser(gp.GloveConfig(axes=tuple(map(tuple, m)))).feed(packet)
     np.testing.assert_allclose(s.keypoints, kp, atol=1e-9)
     np.testing.assert_allclose(s.hand_pos, world[0], atol=1e-12)
 
@@ -60,7 +62,7 @@ def _bad_packets(valid_packet: bytes) -> dict[str, list[bytes]]:
         "malformed": [b"\x00\xffgarbage", valid_packet[: len(valid_packet) // 2], b"[1, 2, 3]",
                       b'{"scene": 5}', json.dumps(missing).encode(), json.dumps(text).encode()],
         "bad_number": [json.dumps(nan).encode()],
-        "compressed_unsupported": [gl.LZ4_FRAME_MAGIC + b"\x40\x70rest-of-a-frame"],
+        "compressed_unsupported": [gp.LZ4_FRAME_MAGIC + b"\x40\x70rest-of-a-frame"],
         "no_hand": [json.dumps(left).encode()],
     }
 
@@ -71,9 +73,9 @@ def test_loopback_udp_with_malformed_and_out_of_order_packets():
     good = []
     for i in range(n_valid):
         _, world, quat = _frame(i / 60, seed=i)
-        good.append((i / 60, gl.encode_packet(i / 60, world, quat)))
+        good.append((i / 60, gp.encode_packet(i / 60, world, quat)))
     bad = _bad_packets(good[0][1])
-    if gl._lz4frame is not None:  # with lz4 installed that packet is a corrupt frame instead
+    if gp._lz4frame is not None:  # with lz4 installed that packet is a corrupt frame instead
         bad["malformed"] += bad.pop("compressed_unsupported")
     stream = []
     for i, (_, pkt) in enumerate(good):
@@ -87,7 +89,7 @@ def test_loopback_udp_with_malformed_and_out_of_order_packets():
                     stream.append(kind.pop())
     for kind in bad.values():
         stream.extend(kind)
-    with gl.GloveReceiver(gl.GloveConfig(host="127.0.0.1", port=0)) as rx:
+    with gs.GloveReceiver(gp.GloveConfig(host="127.0.0.1", port=0)) as rx:
         rx.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -101,28 +103,28 @@ def test_loopback_udp_with_malformed_and_out_of_order_packets():
     assert stats.received == len(stream)
     assert stats.accepted == n_valid
     assert stats.out_of_order == 2
-    assert stats.malformed == 6 + (1 if gl._lz4frame is not None else 0)
+    assert stats.malformed == 6 + (1 if gp._lz4frame is not None else 0)
     assert stats.bad_number == 1
     assert stats.no_hand == 1
-    assert stats.compressed_unsupported == (0 if gl._lz4frame is not None else 1)
+    assert stats.compressed_unsupported == (0 if gp._lz4frame is not None else 1)
 
 
-@pytest.mark.skipif(gl._lz4frame is None, reason="lz4 not installed")
+@pytest.mark.skipif(gp._lz4frame is None, reason="lz4 not installed")
 def test_lz4_compressed_packets_are_inflated():
     kp, world, quat = _frame(0.2)
-    s = gl.GloveParser().feed(gl.encode_packet(0.5, world, quat, compress=True))
+    s = gs.GloveParser().feed(gp.encode_packet(0.5, world, quat, compress=True))
     np.testing.assert_allclose(s.keypoints, kp, atol=1e-9)
 
 
 def test_compressed_packet_without_lz4_warns_once_and_counts(monkeypatch):
-    monkeypatch.setattr(gl, "_lz4frame", None)  # as on a machine without the lz4 package
-    parser = gl.GloveParser()
+    monkeypatch.setattr(gp, "_lz4frame", None)  # as on a machine without the lz4 package
+    parser = gs.GloveParser()
     with pytest.warns(RuntimeWarning, match="pip install lz4"):
-        assert parser.feed(gl.LZ4_FRAME_MAGIC + b"xx") is None
-    parser.feed(gl.LZ4_FRAME_MAGIC + b"yy")
+        assert parser.feed(gp.LZ4_FRAME_MAGIC + b"xx") is None
+    parser.feed(gp.LZ4_FRAME_MAGIC + b"yy")
     assert parser.stats.compressed_unsupported == 2
     with pytest.raises(RuntimeError, match="lz4"):
-        gl.encode_packet(0.0, np.zeros((21, 3)), np.array([1.0, 0, 0, 0]), compress=True)
+        gp.encode_packet(0.0, np.zeros((21, 3)), np.array([1.0, 0, 0, 0]), compress=True)
 
 
 def test_recording_round_trip_and_truncated_tail(tmp_path):
@@ -130,42 +132,42 @@ def test_recording_round_trip_and_truncated_tail(tmp_path):
     samples = []
     for i, ti in enumerate(t):
         kp, world, quat = _frame(ti, seed=i)
-        samples.append(gl.GloveSample(float(ti), kp, world[0], quat))
-    rec = gl.GloveRecording.from_samples(samples, {"side": "right"})
-    path = gl.save_recording(tmp_path / "g.jsonl", rec)
+        samples.append(gp.GloveSample(float(ti), kp, world[0], quat))
+    rec = gr.GloveRecording.from_samples(samples, {"side": "right"})
+    path = gr.save_recording(tmp_path / "g.jsonl", rec)
     with open(path, "a") as fh:
         fh.write('{"t": 9.0, "kp": [[0.1, 0.2')  # a crash mid-line
     with pytest.warns(RuntimeWarning, match="skipped 1 of 31 sample lines .*line 32: not JSON"):
-        back = gl.load_recording(path)
+        back = gr.load_recording(path)
     assert back.meta["skipped_lines"] == 1
     assert back.meta["skipped"] == {"malformed": 1, "time_jump": 0, "out_of_order": 0}
     np.testing.assert_allclose(back.times, t)
     np.testing.assert_allclose(back.keypoints, rec.keypoints, atol=1e-6)
     (tmp_path / "x.jsonl").write_text('{"format": "other"}\n')
     with pytest.raises(ValueError, match="not a glove recording"):
-        gl.load_recording(tmp_path / "x.jsonl")
+        gr.load_recording(tmp_path / "x.jsonl")
 
 
 def test_replay_over_udp_reproduces_the_recording():
     samples = []
     for i in range(8):
         kp, world, quat = _frame(i / 30, seed=10 + i)
-        samples.append(gl.GloveSample(i / 30, kp, world[0], quat))
-    rec = gl.GloveRecording.from_samples(samples)
-    with gl.GloveReceiver(gl.GloveConfig(port=0)) as rx:
-        assert gl.replay_udp(rec, *rx.address, speed=float("inf")) == 8
-        got = gl.GloveRecording.from_samples(rx.samples(max_samples=8, timeout_s=5.0, idle_s=1.0))
+        samples.append(gp.GloveSample(i / 30, kp, world[0], quat))
+    rec = gr.GloveRecording.from_samples(samples)
+    with gs.GloveReceiver(gp.GloveConfig(port=0)) as rx:
+        assert gs.replay_udp(rec, *rx.address, speed=float("inf")) == 8
+        got = gr.GloveRecording.from_samples(rx.samples(max_samples=8, timeout_s=5.0, idle_s=1.0))
     np.testing.assert_allclose(got.keypoints, rec.keypoints, atol=1e-9)
     np.testing.assert_allclose(got.times, rec.times)
 
 
 def test_config_validation():
     with pytest.raises(ValueError, match="side"):
-        gl.GloveConfig(side="both")
+        gp.GloveConfig(side="both")
     with pytest.raises(ValueError, match="orthogonal"):
-        gl.GloveConfig(axes=((2.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0)))
+        gp.GloveConfig(axes=((2.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0)))
     with pytest.raises(ValueError, match=r"\[21, 3\]"):
-        gl.encode_packet(0.0, np.zeros((20, 3)), np.array([1.0, 0, 0, 0]))
+        gp.encode_packet(0.0, np.zeros((20, 3)), np.array([1.0, 0, 0, 0]))
 
 
 def test_record_udp_writes_a_loadable_recording(tmp_path):
@@ -178,22 +180,22 @@ def test_record_udp_writes_a_loadable_recording(tmp_path):
     probe.close()
     path = tmp_path / "live.jsonl"
     result = {}
-    worker = threading.Thread(target=lambda: result.update(stats=gl.record_udp(
-        path, gl.GloveConfig(port=port), duration_s=5.0, max_samples=5)))
+    worker = threading.Thread(target=lambda: result.update(stats=gs.record_udp(
+        path, gp.GloveConfig(port=port), duration_s=5.0, max_samples=5)))
     worker.start()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         i = 0
         while worker.is_alive() and i < 250:  # at most 5 s of sending
             _, world, quat = _frame(i / 50, seed=i)
-            tx.sendto(gl.encode_packet(i / 50, world, quat), ("127.0.0.1", port))
+            tx.sendto(gp.encode_packet(i / 50, world, quat), ("127.0.0.1", port))
             i += 1
             time.sleep(0.02)
     finally:
         tx.close()
         worker.join(timeout=6.0)
     assert result["stats"].accepted == 5
-    rec = gl.load_recording(path)
+    rec = gr.load_recording(path)
     assert rec.times.shape == (5,) and rec.meta["port"] == port
 
 
@@ -205,7 +207,7 @@ def _packet_with(literal: str, *path: str) -> bytes:
     """A valid packet whose field at ``path`` (under the actor's body, or "timestamp") is the raw
     JSON text ``literal``."""
     _, world, quat = _frame(0.5, seed=3)
-    obj = json.loads(gl.encode_packet(0.5, world, quat))
+    obj = json.loads(gp.encode_packet(0.5, world, quat))
     node = obj["scene"] if path == ("timestamp",) else obj["scene"]["actors"][0]["body"]
     for key in path[:-1]:
         node = node[key]
@@ -214,7 +216,7 @@ def _packet_with(literal: str, *path: str) -> bytes:
 
 
 def test_crashing_datagrams_are_rejected_and_counted():
-    big = gl.MAX_PAYLOAD_BYTES
+    big = gp.MAX_PAYLOAD_BYTES
     cases = {  # datagram -> the PacketStats reason it must be counted under
         b"[" * 60000: "too_deep",
         b'{"scene": ' * 40 + b"1" + b"}" * 40: "too_deep",
@@ -229,24 +231,24 @@ def test_crashing_datagrams_are_rejected_and_counted():
         _packet_with('"x"', "timestamp").decode().encode("utf-16"): "malformed",
         b" " * (big + 1): "oversized",
     }
-    if gl._lz4frame is not None:  # a 4 kB frame that inflates past the limit
-        cases[gl._lz4frame.compress(b"[" * (big + 10))] = "oversized"
-    parser = gl.GloveParser()
+    if gp._lz4frame is not None:  # a 4 kB frame that inflates past the limit
+        cases[gp._lz4frame.compress(b"[" * (big + 10))] = "oversized"
+    parser = gs.GloveParser()
     for data, reason in cases.items():
-        with pytest.raises(gl.PacketError) as err:
-            gl.packet_to_sample(gl.decode_datagram(data), gl.GloveConfig(), 0.0)
+        with pytest.raises(gp.PacketError) as err:
+            gp.packet_to_sample(gp.decode_datagram(data), gp.GloveConfig(), 0.0)
         assert err.value.reason == reason, (data[:60], str(err.value))
         assert parser.feed(data) is None
     assert parser.feed(_packet_with("0.25", "rightHand", "position", "x")) is not None
-    want = {r: sum(1 for v in cases.values() if v == r) for r in gl.PacketStats.REASONS}
+    want = {r: sum(1 for v in cases.values() if v == r) for r in gs.PacketStats.REASONS}
     assert parser.stats.rejected() == want
     assert parser.stats.accepted == 1 and parser.stats.skipped == len(cases)
-    with pytest.raises(gl.PacketError, match="nested 60000 levels deep; expected at most 32"):
-        gl.decode_datagram(b"[" * 60000)
-    with pytest.raises(gl.PacketError, match=r"rightIndexTip.position.x is inf; expected a finite"):
-        gl.packet_to_sample(gl.decode_datagram(_packet_with("9" * 400, "rightIndexTip",
-                                                            "position", "x")), gl.GloveConfig(), 0)
-    assert gl.json_depth(b'[{"a": "]]]}}[[", "b\\"[": [[1]]}]') == 4
+    with pytest.raises(gp.PacketError, match="nested 60000 levels deep; expected at most 32"):
+        gp.decode_datagram(b"[" * 60000)
+    with pytest.raises(gp.PacketError, match=r"rightIndexTip.position.x is inf; expected a finite"):
+        gp.packet_to_sample(gp.decode_datagram(_packet_with("9" * 400, "rightIndexTip",
+                                                            "position", "x")), gp.GloveConfig(), 0)
+    assert gp.json_depth(b'[{"a": "]]]}}[[", "b\\"[": [[1]]}]') == 4
 
 
 def _free_port() -> int:
@@ -273,7 +275,7 @@ def test_record_cli_survives_hostile_datagrams_and_prints_counts(tmp_path, capsy
     def send_good():
         nonlocal sent
         _, world, quat = _frame(sent / 50, seed=sent)
-        tx.sendto(gl.encode_packet(sent / 50, world, quat), ("127.0.0.1", port))
+        tx.sendto(gp.encode_packet(sent / 50, world, quat), ("127.0.0.1", port))
         sent += 1
         time.sleep(0.02)
 
@@ -293,7 +295,7 @@ def test_record_cli_survives_hostile_datagrams_and_prints_counts(tmp_path, capsy
     stats = json.loads(next(line for line in out.splitlines() if line.startswith("{")))
     assert stats["too_deep"] == 1 and stats["bad_number"] == 1
     assert stats["accepted"] >= 6
-    assert gl.load_recording(path).times.shape == (stats["accepted"],)
+    assert gr.load_recording(path).times.shape == (stats["accepted"],)
 
 
 def _saved_recording(tmp_path, n: int = 30):
@@ -301,9 +303,9 @@ def _saved_recording(tmp_path, n: int = 30):
     samples = []
     for i in range(n):
         kp, world, quat = _frame(i / 60, seed=i)
-        samples.append(gl.GloveSample(i / 60, kp, world[0], quat))
-    rec = gl.GloveRecording.from_samples(samples, {"side": "right"})
-    path = gl.save_recording(tmp_path / "g.jsonl", rec)
+        samples.append(gp.GloveSample(i / 60, kp, world[0], quat))
+    rec = gr.GloveRecording.from_samples(samples, {"side": "right"})
+    path = gr.save_recording(tmp_path / "g.jsonl", rec)
     return rec, path, path.read_bytes().splitlines()
 
 
@@ -318,7 +320,7 @@ def test_recording_time_jump_is_skipped_and_the_rest_kept(tmp_path, rows, value)
     path.write_bytes(b"\n".join(lines) + b"\n")
     with pytest.warns(RuntimeWarning, match=rf"time_jump {len(rows)}\): line {rows[0] + 2}: "
                                             + re.escape(f"t = {value:.6g} s is more than 1 s")):
-        back = gl.load_recording(path)
+        back = gr.load_recording(path)
     keep = ~np.isin(np.arange(30), rows)
     np.testing.assert_allclose(back.times, rec.times[keep])
     np.testing.assert_allclose(back.keypoints, rec.keypoints[keep], atol=1e-6)
@@ -354,7 +356,7 @@ def test_recording_malformed_line_is_skipped_and_the_rest_kept(tmp_path, edit, m
     path.write_bytes(b"\n".join(lines) + b"\n")
     with pytest.warns(RuntimeWarning, match=rf"skipped 1 of 30 sample lines \(malformed 1\): "
                                             rf"line 6: {message}"):
-        back = gl.load_recording(path)
+        back = gr.load_recording(path)
     keep = np.arange(30) != 4
     np.testing.assert_allclose(back.times, rec.times[keep])
     np.testing.assert_allclose(back.keypoints, rec.keypoints[keep], atol=1e-6)
@@ -370,25 +372,25 @@ def test_recording_repeated_and_late_samples_are_counted(tmp_path):
     path.write_bytes(b"\n".join(lines) + b"\n")
     with pytest.warns(RuntimeWarning, match=r"\(out_of_order 2\): line 9: t = 0.1 s is not "
                                             r"after.*; line 21: t = 0.166667 s"):
-        back = gl.load_recording(path)
+        back = gr.load_recording(path)
     np.testing.assert_allclose(back.times, rec.times)
     assert back.meta["skipped"] == {"malformed": 0, "time_jump": 0, "out_of_order": 2}
 
 
 def test_time_outliers_flag_corrupt_times_not_gaps():
     t = np.concatenate([np.arange(50), 600 + np.arange(50), 6000 + np.arange(20)]) / 60
-    assert not gl.time_outliers(t).any()  # gaps of 8.3 s and 90 s are not jumps
+    assert not gr.time_outliers(t).any()  # gaps of 8.3 s and 90 s are not jumps
     bad = t.copy()
     rows = [0, 20, 21, 22, 49, 119]
     bad[rows] = [1e9, 1e9, 1e9 + 0.01, -3.0, 50.0, 0.0]
-    np.testing.assert_array_equal(np.flatnonzero(gl.time_outliers(bad)), rows)
-    assert not gl.time_outliers(np.array([0.0, 50.0])).any()  # too few to tell
-    assert gl.time_outliers(np.zeros(0)).shape == (0,)
-    np.testing.assert_array_equal(gl.increasing(np.array([0.0, 1, 1, 0.5, 2])),
+    np.testing.assert_array_equal(np.flatnonzero(gr.time_outliers(bad)), rows)
+    assert not gr.time_outliers(np.array([0.0, 50.0])).any()  # too few to tell
+    assert gr.time_outliers(np.zeros(0)).shape == (0,)
+    np.testing.assert_array_equal(gr.increasing(np.array([0.0, 1, 1, 0.5, 2])),
                                   [True, True, False, False, True])
 
 
-_STREAM = [gl.encode_packet(i / 60, *_frame(i / 60, seed=i)[1:]) for i in range(12)]
+_STREAM = [gp.encode_packet(i / 60, *_frame(i / 60, seed=i)[1:]) for i in range(12)]
 
 
 @settings(max_examples=25, deadline=None, database=None)
@@ -399,8 +401,8 @@ def test_stream_one_absurd_timestamp_does_not_poison_the_clock(after, t_bad):
     # after frame `after`. Its time is > 1 s + the stream's 0.18 s from any good frame's.
     _, world, quat = _frame(0.5, seed=7)
     stream = [(i / 60 + 1000.0, pkt) for i, pkt in enumerate(_STREAM)]
-    stream.insert(after + 1, (stream[after][0] + 1e-3, gl.encode_packet(t_bad, world, quat)))
-    parser = gl.GloveParser()
+    stream.insert(after + 1, (stream[after][0] + 1e-3, gp.encode_packet(t_bad, world, quat)))
+    parser = gs.GloveParser()
     got = [parser.feed(pkt, recv_time=recv) for recv, pkt in stream]
     assert [s.t for s in got if s is not None] == [i / 60 for i in range(len(_STREAM))]
     assert got[after + 1] is None
@@ -409,20 +411,20 @@ def test_stream_one_absurd_timestamp_does_not_poison_the_clock(after, t_bad):
 
 def test_stream_clock_restarts_after_consecutive_agreeing_jumps():
     _, world, quat = _frame(0.5, seed=7)
-    parser = gl.GloveParser()
+    parser = gs.GloveParser()
     # The first datagram is the outlier: nothing to compare it with, so it is accepted; the good
     # stream is then a time jump until RESYNC_SAMPLES (3) agreeing samples restart the clock.
     times = [1e9, 0.0, 1 / 60, 2 / 60, 3 / 60]
-    got = [parser.feed(gl.encode_packet(t, world, quat), recv_time=100.0 + i / 60)
+    got = [parser.feed(gp.encode_packet(t, world, quat), recv_time=100.0 + i / 60)
            for i, t in enumerate(times)]
     assert [s is not None for s in got] == [True, False, False, True, True]
     assert parser.stats.time_jump == 2
     # A long pause: the scene clock moves with the receive clock, so it is no jump.
-    assert parser.feed(gl.encode_packet(600.0, world, quat), recv_time=700.0) is not None
-    assert gl.time_step(0.5, 0.0) is None and gl.time_step(0.0, 1.0) == "out_of_order"
-    assert gl.time_step(-1.5, 0.0) == "time_jump" and gl.time_step(3.1, 2.0) == "time_jump"
+    assert parser.feed(gp.encode_packet(600.0, world, quat), recv_time=700.0) is not None
+    assert gs.time_step(0.5, 0.0) is None and gs.time_step(0.0, 1.0) == "out_of_order"
+    assert gs.time_step(-1.5, 0.0) == "time_jump" and gs.time_step(3.1, 2.0) == "time_jump"
     with pytest.raises(ValueError, match="max_jump_s = 0"):
-        gl.GloveParser(max_jump_s=0)
+        gs.GloveParser(max_jump_s=0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -450,7 +452,7 @@ def _leaf_paths(node, prefix=()):
 def _mutated_packets(draw) -> bytes:
     """A valid packet with one field (at any depth) replaced by random JSON."""
     _, world, quat = _frame(0.1, seed=draw(st.integers(0, 3)))
-    obj = json.loads(gl.encode_packet(draw(st.floats(-1e3, 1e3)), world, quat))
+    obj = json.loads(gp.encode_packet(draw(st.floats(-1e3, 1e3)), world, quat))
     paths = list(_leaf_paths(obj))
     path = paths[draw(st.integers(0, len(paths) - 1))]
     node = obj
@@ -469,7 +471,7 @@ _DATAGRAMS = st.one_of(
     st.integers(300, 6000).map(lambda n: _packet_with("9" * n, "rightHand", "position", "z")),
     st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999", "-0.0"]).map(
         lambda v: _packet_with(v, "timestamp")),
-    st.binary(max_size=60).map(lambda b: gl.LZ4_FRAME_MAGIC + b),
+    st.binary(max_size=60).map(lambda b: gp.LZ4_FRAME_MAGIC + b),
 )
 
 
@@ -478,14 +480,14 @@ _DATAGRAMS = st.one_of(
 def test_fuzz_parser_raises_only_packet_error_and_counts_every_datagram(datagrams):
     import warnings
 
-    parser = gl.GloveParser()
+    parser = gs.GloveParser()
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no numpy overflow or other warning either
         for data in datagrams:
             try:
-                gl.packet_to_sample(gl.decode_datagram(data), gl.GloveConfig(), 0.0)
-            except gl.PacketError as e:
-                assert e.reason in gl.PacketStats.REASONS
+                gp.packet_to_sample(gp.decode_datagram(data), gp.GloveConfig(), 0.0)
+            except gp.PacketError as e:
+                assert e.reason in gs.PacketStats.REASONS
             sample = parser.feed(data, recv_time=0.0)
             assert sample is None or np.isfinite(sample.keypoints).all()
     stats = parser.stats

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dexjax.acquisition import apriltag as at
-from dexjax.acquisition import glove as gl
+from dexjax.acquisition import camera as cam
+from dexjax.acquisition import geometry as geo
+from dexjax.acquisition import glove_recording as gr
 from dexjax.acquisition import record as rc
 from dexjax.acquisition import synthetic as sy
+from dexjax.acquisition import tag_track as tk
 from dexjax.cli import main as cli_main
 from dexjax.data.containers import HandMotion, load
 
@@ -33,7 +35,7 @@ def test_glove_on_grid_interpolates_and_applies_offset_and_rotation():
     t = np.arange(0, 2.0, 1 / 60)
     kp = np.zeros((t.size, 21, 3))
     kp[:, 8] = np.stack([t, 2 * t, -t], axis=1)  # linear in time: interpolation is exact
-    rec = gl.GloveRecording(t + 100.0, kp, np.zeros((t.size, 3)), np.tile([1.0, 0, 0, 0],
+    rec = gr.GloveRecording(t + 100.0, kp, np.zeros((t.size, 3)), np.tile([1.0, 0, 0, 0],
                                                                           (t.size, 1)), {})
     out_t = np.arange(0, 2.5, 1 / 25)
     rot = Rotation.from_euler("z", 90, degrees=True)
@@ -63,10 +65,10 @@ def test_record_matches_ground_truth(recorded):
 
 def test_long_gaps_are_nan_not_invented(recorded):
     paths, cfg, motion, truth = recorded
-    layout = at.load_layout(paths["tags"])
-    track = at.track_frames(at.read_video(paths["video"]), layout,
-                            at.load_intrinsics(paths["camera"]), fps=cfg.fps)
-    strict = rc.assemble(track, gl.load_recording(paths["glove"]),
+    layout = geo.load_layout(paths["tags"])
+    track = tk.track_frames(cam.read_video(paths["video"]), layout,
+                            cam.load_intrinsics(paths["camera"]), fps=cfg.fps)
+    strict = rc.assemble(track, gr.load_recording(paths["glove"]),
                          rc.RecordConfig(max_gap_s=0.05), cfg.fps)
     gap = ~np.isfinite(strict.wrist_pos).all(axis=1)
     assert gap.sum() == 3 and gap[21:24].all()  # frames more than 0.05 s from a detection
@@ -78,9 +80,9 @@ def test_long_gaps_are_nan_not_invented(recorded):
 
 def test_auto_sync_recovers_a_glove_offset(recorded):
     paths, cfg, motion, truth = recorded
-    rec = gl.load_recording(paths["glove"])
+    rec = gr.load_recording(paths["glove"])
     late = rec.times >= rec.times[0] + 0.3  # the glove started 0.3 s after the video
-    cut = gl.GloveRecording(rec.times[late] + 50.0, rec.keypoints[late], rec.hand_pos[late],
+    cut = gr.GloveRecording(rec.times[late] + 50.0, rec.keypoints[late], rec.hand_pos[late],
                             rec.hand_quat[late], {})
     t = np.arange(motion.num_frames) / motion.fps
     offset = rc.estimate_glove_offset(t, motion.wrist_pos, cut, max_lag_s=0.8)

@@ -29,9 +29,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dexjax.acquisition import apriltag as at
-from dexjax.acquisition import glove as gl
+from dexjax.acquisition import camera as cam
+from dexjax.acquisition import geometry as geo
+from dexjax.acquisition import glove_recording as gr
 from dexjax.acquisition import kalman as kf
+from dexjax.acquisition import tag_detect as td
+from dexjax.acquisition import tag_track as tk
 from dexjax.data.containers import HandMotion
 from dexjax.progress import iterate
 
@@ -62,7 +65,7 @@ class RecordConfig:
     max_gap_s: float = 0.5
     static_camera: bool = True
     kalman: kf.KalmanConfig = kf.KalmanConfig()
-    detector: at.DetectorConfig = at.DetectorConfig()
+    detector: td.DetectorConfig = td.DetectorConfig()
     name: str = "recording"
 
     def __post_init__(self):
@@ -79,7 +82,7 @@ class RecordConfig:
             raise ValueError(f"RecordConfig.max_gap_s is {self.max_gap_s!r}; expected > 0 seconds")
 
 
-def glove_on_grid(rec: gl.GloveRecording, out_t: np.ndarray, offset_s: float = 0.0,
+def glove_on_grid(rec: gr.GloveRecording, out_t: np.ndarray, offset_s: float = 0.0,
                   glove_to_wrist=(1.0, 0.0, 0.0, 0.0)) -> np.ndarray:
     """Glove keypoints [T, 21, 3] (wrist frame) at video times ``out_t`` [T]; NaN farther than
     half a glove sample outside the glove's span."""
@@ -103,7 +106,7 @@ def _speed(t: np.ndarray, pos: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return v
 
 
-def estimate_glove_offset(times: np.ndarray, wrist_pos: np.ndarray, rec: gl.GloveRecording,
+def estimate_glove_offset(times: np.ndarray, wrist_pos: np.ndarray, rec: gr.GloveRecording,
                           guess_s: float = 0.0, max_lag_s: float = 1.0,
                           rate: float = 100.0) -> float:
     """The video time of the first glove sample that best aligns the two speed profiles.
@@ -159,7 +162,7 @@ def filter_pose_track(times: np.ndarray, poses: np.ndarray, valid: np.ndarray, o
     return out, pos.std
 
 
-def assemble(track: at.TagTrack, rec: gl.GloveRecording | None, cfg: RecordConfig = RecordConfig(),
+def assemble(track: tk.TagTrack, rec: gr.GloveRecording | None, cfg: RecordConfig = RecordConfig(),
              video_fps: float = 25.0) -> HandMotion:
     """A TagTrack and a glove recording -> HandMotion on a fixed-rate grid.
 
@@ -201,16 +204,16 @@ def assemble(track: at.TagTrack, rec: gl.GloveRecording | None, cfg: RecordConfi
 
 
 def record(video: str | Path, glove: str | Path | None, camera: str | Path,
-           layout: at.TagLayout = at.TagLayout(), cfg: RecordConfig = RecordConfig(),
-           video_fps: float | None = None) -> tuple[HandMotion, at.TagTrack]:
+           layout: geo.TagLayout = geo.TagLayout(), cfg: RecordConfig = RecordConfig(),
+           video_fps: float | None = None) -> tuple[HandMotion, tk.TagTrack]:
     """Process a recording on disk: video (file or folder of images), glove .jsonl (or None),
     camera calibration (YAML/JSON). Returns the HandMotion and the raw tag track. Progress of the
     tag detection, per frame, goes to stderr (dexjax.progress)."""
-    intr = at.load_intrinsics(camera)
-    vfps = at.video_fps(video) if video_fps is None else float(video_fps)
-    frames = iterate(at.read_video(video), at.video_frame_count(video), "record: tag detection",
+    intr = cam.load_intrinsics(camera)
+    vfps = cam.video_fps(video) if video_fps is None else float(video_fps)
+    frames = iterate(cam.read_video(video), cam.video_frame_count(video), "record: tag detection",
                      unit="frames")
-    track = at.track_frames(frames, layout, intr, cfg.detector, fps=vfps,
+    track = tk.track_frames(frames, layout, intr, cfg.detector, fps=vfps,
                             static_camera=cfg.static_camera)
-    rec = gl.load_recording(glove) if glove is not None else None
+    rec = gr.load_recording(glove) if glove is not None else None
     return assemble(track, rec, cfg, vfps), track

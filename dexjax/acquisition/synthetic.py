@@ -13,7 +13,7 @@ The glove stream carries a parametric hand (fingers open and close) in the HandM
 wrist pose; it is sampled at ``glove_fps`` on the same clock as the video (first frame at t = 0).
 
 Files written by ``make_recording(out_dir, cfg)``:
-    video.avi (MJPG) or frames/*.png, glove.jsonl (dexjax.acquisition.glove format),
+    video.avi (MJPG) or frames/*.png, glove.jsonl (dexjax.acquisition.glove_recording format),
     camera.yaml (OpenCV calibration), tags.json (TagLayout), truth.npz (ground truth).
 """
 
@@ -26,8 +26,10 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from dexjax.acquisition import apriltag as at
-from dexjax.acquisition import glove as gl
+from dexjax.acquisition import camera as cam
+from dexjax.acquisition import geometry as geo
+from dexjax.acquisition import glove_recording as gr
+from dexjax.acquisition import tag_detect as td
 from dexjax.configs import save_json
 from dexjax.results import atomic_open, atomic_path
 
@@ -85,10 +87,10 @@ class SyntheticConfig:
                 raise ValueError(f"SyntheticConfig.dropouts entry {(s, n)} is outside the "
                                  f"{self.num_frames} frames")
 
-    def intrinsics(self) -> at.CameraIntrinsics:
+    def intrinsics(self) -> cam.CameraIntrinsics:
         k = np.array([[self.focal, 0, (self.width - 1) / 2], [0, self.focal, (self.height - 1) / 2],
                       [0, 0, 1]])
-        return at.CameraIntrinsics.from_arrays(k, np.zeros(5), self.width, self.height)
+        return cam.CameraIntrinsics.from_arrays(k, np.zeros(5), self.width, self.height)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -98,7 +100,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarr
     x = np.cross(z, up)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    return at.pose_matrix(np.stack([x, y, z], axis=1), eye)
+    return geo.pose_matrix(np.stack([x, y, z], axis=1), eye)
 
 
 def default_camera() -> np.ndarray:
@@ -130,7 +132,7 @@ def _moving_tag_path(t: np.ndarray, cfg: SyntheticConfig, phase: float, span: fl
     out = np.empty((t.shape[0], 4, 4))
     for i in range(t.shape[0]):
         r = base @ Rotation.from_euler("xyz", [rx[i], ry[i], rz[i]]).as_matrix()
-        out[i] = at.pose_matrix(r, np.array([x[i], y[i], d[i]]))
+        out[i] = geo.pose_matrix(r, np.array([x[i], y[i], d[i]]))
     return out
 
 
@@ -188,12 +190,12 @@ class GroundTruth:
     keypoints: np.ndarray
 
 
-def ground_truth(cfg: SyntheticConfig, layout: at.TagLayout = at.TagLayout()) -> GroundTruth:
+def ground_truth(cfg: SyntheticConfig, layout: geo.TagLayout = geo.TagLayout()) -> GroundTruth:
     """The true poses of every tag, the wrist, the object and the hand at each frame."""
     t = np.arange(cfg.num_frames) / cfg.fps
     w_c = default_camera()
-    c_w = at.invert_pose(w_c)
-    cam_tag = {tt.id: np.broadcast_to(c_w @ at.pose7_to_matrix(np.asarray(tt.pose)),
+    c_w = geo.invert_pose(w_c)
+    cam_tag = {tt.id: np.broadcast_to(c_w @ geo.pose7_to_matrix(np.asarray(tt.pose)),
                                       (cfg.num_frames, 4, 4)).copy() for tt in layout.table}
     cam_tag[layout.wrist_id] = _moving_tag_path(t, cfg, phase=0.0, span=1.0, side=-0.17)
     if layout.object_id >= 0:
@@ -203,8 +205,8 @@ def ground_truth(cfg: SyntheticConfig, layout: at.TagLayout = at.TagLayout()) ->
         visible[layout.wrist_id][s:s + n] = False
 
     def world(tag_id, off):
-        off = at.pose7_to_matrix(np.asarray(off))
-        return np.stack([at.matrix_to_pose7(w_c @ m @ off) for m in cam_tag[tag_id]])
+        off = geo.pose7_to_matrix(np.asarray(off))
+        return np.stack([geo.matrix_to_pose7(w_c @ m @ off) for m in cam_tag[tag_id]])
 
     wrist = world(layout.wrist_id, layout.tag_to_wrist)
     obj = (world(layout.object_id, layout.tag_to_object) if layout.object_id >= 0
@@ -218,7 +220,7 @@ def ground_truth(cfg: SyntheticConfig, layout: at.TagLayout = at.TagLayout()) ->
 
 def tag_image(tag_id: int, cell_px: int = 16) -> np.ndarray:
     """tag36h11 image with a one-cell white quiet zone: [10 c, 10 c] uint8 (c = cell_px)."""
-    dictionary = cv2.aruco.getPredefinedDictionary(at.DICTIONARY)
+    dictionary = cv2.aruco.getPredefinedDictionary(td.DICTIONARY)
     img = cv2.aruco.generateImageMarker(dictionary, tag_id, 8 * cell_px, borderBits=1)
     return cv2.copyMakeBorder(img, cell_px, cell_px, cell_px, cell_px, cv2.BORDER_CONSTANT,
                               value=255)
@@ -273,7 +275,7 @@ def _background(cfg: SyntheticConfig, rng: np.random.Generator, w_c: np.ndarray)
     # texture pixel -> table point (x, y) over [-0.6, 0.6] x [-0.1, 0.7] m
     sc = 1.2 / 1200
     a = np.array([[sc, 0, -0.6], [0, -sc, 0.7], [0, 0, 1]])
-    c_w = at.invert_pose(w_c)
+    c_w = geo.invert_pose(w_c)
     plane = k @ np.column_stack([c_w[:3, 0], c_w[:3, 1], c_w[:3, 3]])
     _paste(img, tex, plane @ a, 1)
     return img
@@ -281,13 +283,14 @@ def _background(cfg: SyntheticConfig, rng: np.random.Generator, w_c: np.ndarray)
 
 def _occluder(img: np.ndarray, t_cam_tag: np.ndarray, size: float, k: np.ndarray):
     """Cover a tag with a skin-coloured blob 1.6x its size (a hand passing in front)."""
-    pts = at.tag_object_points(size * 1.6) @ t_cam_tag[:3, :3].T + t_cam_tag[:3, 3]
+    pts = geo.tag_object_points(size * 1.6) @ t_cam_tag[:3, :3].T + t_cam_tag[:3, 3]
     uv = (pts @ k.T)[:, :2] / (pts @ k.T)[:, 2:]
     cv2.fillConvexPoly(img, np.round(uv * 16).astype(np.int32), 0.62, lineType=cv2.LINE_AA,
                        shift=4)
 
 
-def render_frames(cfg: SyntheticConfig, truth: GroundTruth, layout: at.TagLayout = at.TagLayout()):
+def render_frames(cfg: SyntheticConfig, truth: GroundTruth,
+                  layout: geo.TagLayout = geo.TagLayout()):
     """Yield the BGR uint8 frames [H, W, 3] of the recording."""
     rng = np.random.default_rng(cfg.seed)
     k = cfg.intrinsics().k
@@ -348,7 +351,7 @@ def write_video(path: str | Path, frames, fps: float, quality: int = 95) -> Path
 
 
 def glove_recording(cfg: SyntheticConfig, truth: GroundTruth,
-                    rng: np.random.Generator) -> gl.GloveRecording:
+                    rng: np.random.Generator) -> gr.GloveRecording:
     """The glove stream of the recording: keypoints at the true wrist pose, sampled at glove_fps."""
     duration = truth.times[-1]
     tg = np.arange(int(np.ceil(duration * cfg.glove_fps)) + 1) / cfg.glove_fps
@@ -358,11 +361,11 @@ def glove_recording(cfg: SyntheticConfig, truth: GroundTruth,
     pos = np.stack([np.interp(tg, truth.times, truth.wrist[:, j]) for j in range(3)], axis=1)
     slerp = Slerp(truth.times, Rotation.from_quat(truth.wrist[:, 3:], scalar_first=True))
     quat = slerp(np.clip(tg, truth.times[0], truth.times[-1])).as_quat(scalar_first=True)
-    return gl.GloveRecording(tg, kp, pos, quat, {"side": "right", "source": "synthetic"})
+    return gr.GloveRecording(tg, kp, pos, quat, {"side": "right", "source": "synthetic"})
 
 
 def make_recording(out_dir: str | Path, cfg: SyntheticConfig = SyntheticConfig(),
-                   layout: at.TagLayout = at.TagLayout()) -> dict[str, Path]:
+                   layout: geo.TagLayout = geo.TagLayout()) -> dict[str, Path]:
     """Write a complete synthetic recording into ``out_dir``. Returns the paths by role."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -371,8 +374,8 @@ def make_recording(out_dir: str | Path, cfg: SyntheticConfig = SyntheticConfig()
     write_video(video, render_frames(cfg, truth, layout), cfg.fps, cfg.jpeg_quality)
     rng = np.random.default_rng(cfg.seed + 1)
     paths = {"video": video,
-             "glove": gl.save_recording(out / "glove.jsonl", glove_recording(cfg, truth, rng)),
-             "camera": at.save_intrinsics(out / "camera.yaml", cfg.intrinsics()),
+             "glove": gr.save_recording(out / "glove.jsonl", glove_recording(cfg, truth, rng)),
+             "camera": cam.save_intrinsics(out / "camera.yaml", cfg.intrinsics()),
              "tags": save_json(layout, out / "tags.json"),
              "truth": out / "truth.npz"}
     save_truth(paths["truth"], truth)

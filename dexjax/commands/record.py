@@ -52,12 +52,12 @@ def _run(args) -> int:
     if missing:
         raise UsageError(f"{', '.join(missing)} required (or --listen-glove / --make-synthetic; "
                          "see `dexjax record --help`)")
-    from dexjax.acquisition import apriltag as at
+    from dexjax.acquisition import geometry as geo
     from dexjax.acquisition.record import RecordConfig, record
     from dexjax.data.containers import save
 
     cfg = dataclass_from_args(RecordConfig(), args)
-    layout = at.load_layout(args.tags) if args.tags else at.TagLayout()
+    layout = geo.load_layout(args.tags) if args.tags else geo.TagLayout()
     motion, track = record(args.video, args.glove, args.camera, layout, cfg, args.video_fps)
     save(args.out, motion)
     print(json.dumps(motion.meta, indent=2))
@@ -66,11 +66,12 @@ def _run(args) -> int:
 
 
 def _listen(args) -> int:
-    from dexjax.acquisition import glove as gl
+    from dexjax.acquisition import glove_packet as gp
+    from dexjax.acquisition import glove_stream as gs
 
-    cfg = gl.GloveConfig(host=args.host, port=args.port)
+    cfg = gp.GloveConfig(host=args.host, port=args.port)
     print(f"listening on {args.host}:{args.port} for {args.seconds:g} s ...")
-    stats = gl.record_udp(args.listen_glove, cfg, duration_s=args.seconds)
+    stats = gs.record_udp(args.listen_glove, cfg, duration_s=args.seconds)
     print(json.dumps(stats.__dict__))
     print(f"wrote {args.listen_glove}: {stats.accepted} samples")
     return 0
