@@ -209,26 +209,27 @@ class TableSpec:
                           f"{list(self.columns)}{per}")
 
 
-EPISODE_COLUMNS = (CONFIG, SEED, EPISODE, FINAL_DIST, SUCCESS, LIFTED, NAN, *MOTION_COLUMNS)
-"""The columns of an episode row (dexjax.evaluate.metrics.episode_rows), in order; the
-MOTION_COLUMNS only where the simulator run gave them (every closed-loop evaluation does)."""
+EPISODE_COLUMNS = (CONFIG, SEED, EPISODE, FINAL_DIST, SUCCESS, LIFTED, NAN)
+"""The columns of every episode row (dexjax.evaluate.metrics.episode_rows), in order; then the
+MOTION_COLUMNS where the simulator run gave them (every closed-loop evaluation does)."""
 CONDITION_COLUMNS = (NOISE, BACKEND, REAL_ROBOT, HEAD, POLICY, EPOCH, TRAIN_SEED, NUM_DEMOS,
                      COMPONENT)
 """The columns that say which condition an episode ran in (added per evaluation or study)."""
 AGGREGATE_COLUMNS = (EPISODES, NAN_EPISODES, FINAL_DIST, FINAL_DIST_LO, FINAL_DIST_HI,
                      SUCCESS_RATE, SUCCESS_RATE_LO, SUCCESS_RATE_HI, LIFTED_RATE, LIFTED_RATE_LO,
-                     LIFTED_RATE_HI, *MOTION_COLUMNS)
-"""The columns of an episode aggregate after its group keys (dexjax.evaluate.metrics.aggregate)."""
+                     LIFTED_RATE_HI)
+"""The columns of an episode aggregate after its group keys (dexjax.evaluate.metrics.aggregate);
+then the MOTION_COLUMNS' means where the rows have them."""
 
 EPISODES_TABLE = TableSpec(
     "episodes", "one closed-loop episode (evaluate, the quickstart's eval/ and policy runs, every "
-    "study)", EPISODE_COLUMNS + CONDITION_COLUMNS)
+    "study)", EPISODE_COLUMNS + MOTION_COLUMNS + CONDITION_COLUMNS)
 AGGREGATE_TABLE = TableSpec(
     "aggregate", "one group of episodes (its condition columns), means with 95% bootstrap "
-    "intervals", (CONFIG, *CONDITION_COLUMNS, *AGGREGATE_COLUMNS))
+    "intervals", (CONFIG, *CONDITION_COLUMNS, *AGGREGATE_COLUMNS, *MOTION_COLUMNS))
 CURVES_TABLE = TableSpec(
     "curves", "one noise level of one policy's robustness curve (experiments/noise_curves.py)",
-    (POLICY, HEAD, COMPONENT, NOISE, *AGGREGATE_COLUMNS))
+    (POLICY, HEAD, COMPONENT, NOISE, *AGGREGATE_COLUMNS, *MOTION_COLUMNS))
 POLICY_LOSS_TABLE = TableSpec("policy_loss", "one behaviour-cloning epoch", (EPOCH, LOSS))
 POLICY_EVALS_TABLE = TableSpec(
     "policy_evals", "one evaluation during policy training (aggregates per condition)", (EPOCH,),

@@ -41,7 +41,7 @@ class DeployConfig:
     num_steps: int = 300
     mount: franka.ArmMount = franka.ArmMount()
     max_ik_error_m: float = 0.005
-    blend: str = "none"
+    blend: str = "crossfade"
 
     def __post_init__(self):
         check_blend(self.blend, "DeployConfig.blend")

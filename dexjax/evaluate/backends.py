@@ -44,9 +44,15 @@ class EvalConfig:
         batch: episodes per compiled MJX call (memory); the last batch is padded.
         num_steps: steps per episode; 0 = EnvConfig.episode_len.
         blend: how a plan's actions meet the previous plan's (dexjax.evaluate.rollout.BLENDS):
-            "none" executes each chunk as planned (Algorithm 1, the paper); "crossfade" fades
-            from the previous chunk into the new one over the frames both predict
-            (dexjax.evaluate.rollout.executed_actions).
+            "crossfade" (default) fades from the previous chunk into the new one over the frames
+            both predict (dexjax.evaluate.rollout.executed_actions); "none" executes each chunk
+            as planned (Algorithm 1 as the paper writes it). Measured on the default
+            quickstart's two policies (32 C episodes per condition, seed 0, clean / noisy), none
+            -> crossfade: latent final distance 27.9 / 17.0 -> 6.9 / 9.7 cm, lifted 100 / 62 ->
+            97 / 94%, success 9 / 0 -> 47 / 22%; direct 7.5 / 11.4 -> 4.5 / 4.8 cm, lifted
+            91 / 66 -> 84 / 91%, success 31 / 16 -> 72 / 62%; the mean commanded wrist step at
+            plan boundaries 51 -> 2 mm (latent) and 24 / 36 -> 2 mm (direct), inside plans 1-2
+            mm either way.
         keep_rollouts: C MuJoCo only: save the first this-many episodes (actions, cube start,
             start action, seed, outcome) as ``<out_dir>/rollouts/<config>_ep<i>.npz`` for the
             rollout viewer (dexjax.analysis.rollouts replays them exactly).
@@ -60,7 +66,7 @@ class EvalConfig:
     batch: int = 256
     num_steps: int = 0
     keep_rollouts: int = 0
-    blend: str = "none"
+    blend: str = "crossfade"
 
     def __post_init__(self):
         check_blend(self.blend, "EvalConfig.blend")
