@@ -48,14 +48,15 @@ from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.task import EnvConfig
-from dexjax.train import policy as tp
+from dexjax.train.policy_checkpoint import TrainedPolicy
+from dexjax.train.policy_config import PolicyTrainConfig
 
 
-def build_policy(head: str, paper: bool) -> tp.TrainedPolicy:
+def build_policy(head: str, paper: bool) -> TrainedPolicy:
     """Random weights at the default or the paper's (ACT's, PolicyConfig.paper) sizes."""
     pc = PolicyConfig.paper(head=head) if paper else PolicyConfig(head=head)
     vcfg = VAEConfig(latent_dim=pc.latent_dim, chunk_len=pc.chunk_len, hidden=256 if paper else 128)
-    return random_policy(tp.PolicyTrainConfig(policy=pc), vcfg if head == "latent" else None)
+    return random_policy(PolicyTrainConfig(policy=pc), vcfg if head == "latent" else None)
 
 
 _WORKER: dict = {}

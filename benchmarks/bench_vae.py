@@ -2,7 +2,7 @@
 network in PyTorch (torch.nn.LSTM, cuDNN on a GPU), in the same run, on the same device kind.
 
 Both train on synthetic normalised windows [B, N, 25] already on the device (the JAX version
-gathers its batches from one frame array with window starts, as in dexjax.train.vae, and turns
+gathers its batches from one frame array with window starts, as in dexjax.train.vae_data, and turns
 each window into the anchor frame, VAEConfig's default chunk_frame; the PyTorch version indexes a
 tensor of frames the same way, without the frame change). The epoch time over 3M windows is
 extrapolated from the measured throughput, not measured.
@@ -33,7 +33,9 @@ import numpy as np
 from common import print_result
 
 from dexjax.models.vae import VAEConfig, init_params
-from dexjax.train.vae import TrainConfig, VAEData, init_state, make_update
+from dexjax.train.vae_config import TrainConfig
+from dexjax.train.vae_data import VAEData
+from dexjax.train.vae_loop import init_state, make_update
 
 EPOCH_WINDOWS = 3_000_000
 

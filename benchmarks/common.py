@@ -26,7 +26,9 @@ import jax
 import numpy as np
 
 from dexjax.models.vae import init_params
-from dexjax.train import policy as tp
+from dexjax.train.policy_checkpoint import TrainedPolicy
+from dexjax.train.policy_data import Normalizer
+from dexjax.train.policy_loop import init_state
 
 __all__ = ["device_string", "plain", "print_result", "random_policy", "result_line"]
 
@@ -111,9 +113,9 @@ def print_result(bench: str, ours_per_s: float | None, baselines: Mapping[str, f
 
 
 def random_policy(train_cfg, vae_cfg=None):
-    """A dexjax.train.policy.TrainedPolicy with random weights (``init_state``'s and the VAE's
-    ``init_params``, each jitted: eager flax init of the paper-size policy takes minutes on a
-    loaded 2-core CPU) and identity normalisation: what speed measurements need, since speed
+    """A dexjax.train.policy_checkpoint.TrainedPolicy with random weights (``init_state``'s and
+    the VAE's ``init_params``, each jitted: eager flax init of the paper-size policy takes minutes
+    on a loaded 2-core CPU) and identity normalisation: what speed measurements need, since speed
     does not depend on the values.
 
     Args:
@@ -124,13 +126,13 @@ def random_policy(train_cfg, vae_cfg=None):
     pc = train_cfg.policy
     if pc.head == "latent" and vae_cfg is None:
         raise ValueError("random_policy: the latent head needs a VAEConfig (vae_cfg=None given)")
-    params = jax.jit(tp.init_state, static_argnums=0)(train_cfg, jax.random.PRNGKey(0)).params
+    params = jax.jit(init_state, static_argnums=0)(train_cfg, jax.random.PRNGKey(0)).params
     ones = lambda n: np.ones(n, np.float32)
     zeros = lambda n: np.zeros(n, np.float32)
     a = pc.action_dim
-    norm = tp.Normalizer(zeros(a), ones(a), zeros(a), ones(a), zeros(pc.object_dim),
+    norm = Normalizer(zeros(a), ones(a), zeros(a), ones(a), zeros(pc.object_dim),
                          ones(pc.object_dim))
     if pc.head == "direct":
-        return tp.TrainedPolicy(train_cfg, params, norm)
+        return TrainedPolicy(train_cfg, params, norm)
     vae_params = jax.jit(init_params, static_argnums=0)(vae_cfg, jax.random.PRNGKey(1))
-    return tp.TrainedPolicy(train_cfg, params, norm, vae_cfg, vae_params)
+    return TrainedPolicy(train_cfg, params, norm, vae_cfg, vae_params)

@@ -33,8 +33,10 @@ from dexjax.presets import HEADS, QuickstartConfig
 from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
 from dexjax.sim.demos import load_demos, make_demos, plot_demos, task_config
 from dexjax.train.checkpoint import config_differences
-from dexjax.train.policy import PolicyTrainConfig, train_policy
-from dexjax.train.vae import train_vae, vae_finished
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_loop import train_policy
+from dexjax.train.vae_checkpoint import vae_finished
+from dexjax.train.vae_loop import train_vae
 
 TASK_FILE = "task.json"
 """Beside a trained policy's config.json: the task (EnvConfig: the demos' goal, start pose and
@@ -154,7 +156,7 @@ def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: Quickst
               path: Path) -> dict:
     """``dexjax vae cover`` for the quickstart (dexjax.evaluate.cover.cover_report), with the
     policy's chunking and tolerances, written to ``path`` (JSON)."""
-    from dexjax.train.vae import load_vae
+    from dexjax.train.vae_checkpoint import load_vae
 
     cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances)
     report = cover_report(prior_dir, load_vae(vae_dir), demos, env_cfg, cover_cfg)

@@ -13,8 +13,8 @@ from dexjax.evaluate.backends import EvalConfig
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig
 from dexjax.sim.demos import DemosConfig
-from dexjax.train.policy import PolicyTrainConfig
-from dexjax.train.vae import TrainConfig
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.vae_config import TrainConfig
 
 HEADS = ("latent", "direct")
 

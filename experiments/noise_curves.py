@@ -191,7 +191,7 @@ def plot_curves(agg: list[dict], path: Path) -> Path:
 def run(cfg: NoiseCurvesConfig, dirs: list[Path], out: Path, demos: str = "",
         quickstart: str = "") -> dict:
     """The study into ``out``; returns the summary."""
-    from dexjax.train.policy import load_policy
+    from dexjax.train.policy_checkpoint import load_policy
 
     levels = curve_levels(cfg.scales, cfg.components)
     policies = [load_policy(d) for d in dirs]

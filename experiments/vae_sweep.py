@@ -2,8 +2,8 @@
 N = 15). One table row per config and seed, and a heatmap of the validation errors.
 
 Seeds of one (D, N) train together in one compiled program (``jax.vmap`` of
-``dexjax.train.vae.make_train``); different (D, N) are separate compiled runs. With several visible
-devices the seeds of a config are spread over them (``dexjax.parallel.map_sharded``).
+``dexjax.train.vae_loop.make_train``); different (D, N) are separate compiled runs. With several
+visible devices the seeds of a config are spread over them (``dexjax.parallel.map_sharded``).
 
     python experiments/vae_sweep.py --prior runs/prior --out runs/vae_sweep
     python experiments/vae_sweep.py --prior runs/prior --out runs/s --latent-dims 5 20 \
@@ -23,10 +23,12 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.configs import add_dataclass_args, dataclass_from_args
-from dexjax.parallel import map_sharded
 from dexjax.models.vae import VAEConfig
+from dexjax.parallel import map_sharded
 from dexjax.results import ResultsDir
-from dexjax.train.vae import TrainConfig, VAEData, make_data, make_train
+from dexjax.train.vae_config import TrainConfig
+from dexjax.train.vae_data import VAEData, make_data
+from dexjax.train.vae_loop import make_train
 
 
 @dataclasses.dataclass(frozen=True)

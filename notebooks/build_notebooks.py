@@ -174,7 +174,7 @@ if not ready:
 else:
     from dexjax.analysis import latent
     from dexjax.data.windows import load_prior
-    from dexjax.train.vae import load_vae
+    from dexjax.train.vae_checkpoint import load_vae
 
     cfg, params, mean, std, _, _ = load_vae(vae.path)
     prior = load_prior(prior_dir)

@@ -106,7 +106,7 @@ def test_end_to_end_recording_to_policy_data(recorded, tmp_path):
     from dexjax.sim.cenv import CEnv
     from dexjax.sim.demos import DemosConfig, check_demo, check_motion, preprocess
     from dexjax.spaces import ACTION_DIM
-    from dexjax.train.policy import make_normalizer, make_policy_data
+    from dexjax.train.policy_data import make_normalizer, make_policy_data
 
     paths, cfg, motion, truth = recorded
     dcfg = DemosConfig(num=1)

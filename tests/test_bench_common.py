@@ -71,7 +71,7 @@ def test_bad_name_and_settings_are_named():
 
 def test_random_policy_needs_a_vae_for_the_latent_head():
     from dexjax.models.policy import PolicyConfig
-    from dexjax.train.policy import PolicyTrainConfig
+    from dexjax.train.policy_config import PolicyTrainConfig
 
     with pytest.raises(ValueError, match="VAEConfig"):
         common.random_policy(PolicyTrainConfig(policy=PolicyConfig(head="latent")))

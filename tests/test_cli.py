@@ -24,7 +24,11 @@ from dexjax.models.policy import PolicyConfig, init_policy
 from dexjax.results import ResultsDir
 from dexjax.sim.demos import read_index, task_config
 from dexjax.sim.task import EnvConfig
-from dexjax.train import policy as tp
+from dexjax.train import policy_checkpoint
+from dexjax.train.policy_checkpoint import TrainState, save_policy
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_data import Normalizer
+from dexjax.train.policy_loop import make_optimizer
 
 # A policy small enough to save and evaluate in seconds; zero weights: every chunk is the mean.
 PCFG = PolicyConfig(head="direct", past_len=3, shift=2, chunk_len=6, execute=2, d_model=16,
@@ -32,14 +36,14 @@ PCFG = PolicyConfig(head="direct", past_len=3, shift=2, chunk_len=6, execute=2, 
 
 
 def save_zero_policy(directory) -> None:
-    cfg = tp.PolicyTrainConfig(policy=PCFG, epochs=1)
+    cfg = PolicyTrainConfig(policy=PCFG, epochs=1)
     shapes = jax.eval_shape(functools.partial(init_policy, PCFG), jax.random.PRNGKey(0))
     params = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
     d = PCFG.object_dim
     action = jnp.zeros(25).at[jnp.array([19, 23])].set(1.0)  # rot6d of the identity
-    norm = tp.Normalizer(action, jnp.ones(25), action, jnp.ones(25), jnp.zeros(d), jnp.ones(d))
-    state = tp.TrainState(params, tp.make_optimizer(cfg).init(params), jnp.int32(0), jnp.int32(1))
-    tp.save_policy(directory, state, norm, cfg)
+    norm = Normalizer(action, jnp.ones(25), action, jnp.ones(25), jnp.zeros(d), jnp.ones(d))
+    state = TrainState(params, make_optimizer(cfg).init(params), jnp.int32(0), jnp.int32(1))
+    save_policy(directory, state, norm, cfg)
 
 
 def demos_folder(path, goal, episode_len=4):
@@ -194,7 +198,7 @@ def no_work(monkeypatch):
     import dexjax.sim.demos
     import dexjax.sim.render
 
-    monkeypatch.setattr(tp, "load_policy", work)
+    monkeypatch.setattr(policy_checkpoint, "load_policy", work)
     monkeypatch.setattr(dexjax.sim.demos, "make_demos", work)
     monkeypatch.setattr(dexjax.sim.render, "render_pose", work)
 

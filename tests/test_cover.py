@@ -11,7 +11,7 @@ import pytest
 from dexjax.evaluate import cover
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig, decode_fn, init_params
-from dexjax.train.vae import TrainedVAE
+from dexjax.train.vae_checkpoint import TrainedVAE
 
 CFG = VAEConfig(latent_dim=4, chunk_len=6, hidden=32, mlp=(32,))
 

@@ -23,7 +23,10 @@ from dexjax.models.policy import PolicyConfig
 from dexjax.results import read_csv
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.task import EnvConfig
-from dexjax.train import policy as tp
+from dexjax.train.policy_checkpoint import TrainedPolicy, TrainState, save_policy
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_data import Normalizer
+from dexjax.train.policy_loop import init_state, make_optimizer
 
 ENV = EnvConfig(episode_len=8)
 PCFG = PolicyConfig(
@@ -43,13 +46,13 @@ PCFG = PolicyConfig(
 
 def zero_policy(pcfg, action_mean, state_mean):
     """A direct policy with all weights zero: every normalised chunk is 0, i.e. the chunk mean."""
-    cfg = tp.PolicyTrainConfig(policy=pcfg, epochs=1)
-    params = jax.tree.map(jnp.zeros_like, tp.init_state(cfg, jax.random.PRNGKey(0)).params)
+    cfg = PolicyTrainConfig(policy=pcfg, epochs=1)
+    params = jax.tree.map(jnp.zeros_like, init_state(cfg, jax.random.PRNGKey(0)).params)
     d = pcfg.object_dim
-    norm = tp.Normalizer(jnp.asarray(action_mean, jnp.float32), jnp.ones(25),
+    norm = Normalizer(jnp.asarray(action_mean, jnp.float32), jnp.ones(25),
                          jnp.asarray(state_mean, jnp.float32), jnp.ones(25), jnp.zeros(d),
                          jnp.ones(d))
-    return tp.TrainedPolicy(cfg, params, norm)
+    return TrainedPolicy(cfg, params, norm)
 
 
 @pytest.fixture(scope="module")
@@ -110,10 +113,10 @@ def test_c_backend_equals_open_loop_replay(constant_policy):
 
 def test_evaluate_command(constant_policy, tmp_path, capsys):
     policy, _ = constant_policy
-    state = tp.TrainState(
-        policy.params, tp.make_optimizer(policy.cfg).init(policy.params), jnp.int32(0), jnp.int32(1)
+    state = TrainState(
+        policy.params, make_optimizer(policy.cfg).init(policy.params), jnp.int32(0), jnp.int32(1)
     )
-    tp.save_policy(tmp_path / "ckpt", state, policy.norm, policy.cfg)
+    save_policy(tmp_path / "ckpt", state, policy.norm, policy.cfg)
     save_json(ENV, tmp_path / "task.json")  # the task, saved beside a trained policy
     code = cli_main(
         [

@@ -14,7 +14,7 @@ from flax import struct
 from dexjax.data.containers import Demo
 from dexjax.evaluate.rollout import num_plans, rollout, rollout_python
 from dexjax.models.policy import PolicyConfig, execute_slice
-from dexjax.train import policy as tp
+from dexjax.train.policy_data import gather_batch, make_normalizer, make_policy_data
 
 A = 25
 # the loop's mechanics on the buffer as sensed (the markers read it); "estimate" has its own test
@@ -219,14 +219,14 @@ def test_oracle_policy_replays_the_demo(chunk_frame):
     states = np.concatenate([start[None], actions[:-1]])
     demo = Demo(actions, states, np.zeros((T, 7)) + [0, 0, 0, 1, 0, 0, 0], 30.0)
     # chunk and state statistics differ: each is undone / applied where it belongs
-    norm = tp.make_normalizer(np.full(A, 0.25), np.full(A, 2.0), np.full(A, -0.5), np.full(A, 4.0),
+    norm = make_normalizer(np.full(A, 0.25), np.full(A, 2.0), np.full(A, -0.5), np.full(A, 4.0),
                               [demo])
-    data = tp.make_policy_data([demo], norm)
+    data = make_policy_data([demo], norm)
     assert data.num_windows == T
 
     def oracle(buffer, obj, pad):
         t = jnp.round(buffer[-1, 0]).astype(jnp.int32) + 1
-        b = tp.gather_batch(data, cfg, t[None])  # window t (one demo: window index = frame)
+        b = gather_batch(data, cfg, t[None])  # window t (one demo: window index = frame)
         # (the sensed states are the executed actions: exact in the world frame, to float32
         # rounding after the round trip through the anchor frame)
         tol = 0.0 if chunk_frame == "absolute" else 1e-5

@@ -17,11 +17,14 @@ import pytest
 
 from dexjax.evaluate import curves as C
 from dexjax.evaluate.backends import EvalConfig, evaluate_c, evaluate_mjx, make_plan_fn
-from dexjax.models.policy import PolicyConfig
+from dexjax.models.policy import PolicyConfig, init_policy
 from dexjax.sim import noise
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.task import EnvConfig
-from dexjax.train import policy as tp
+from dexjax.train.policy_checkpoint import TrainedPolicy, TrainState, save_policy
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_data import Normalizer
+from dexjax.train.policy_loop import make_optimizer
 from tests.conftest import REPO
 
 ENV = EnvConfig(episode_len=4)
@@ -169,14 +172,14 @@ def anchor_policy():
     start, _ = env.measure()
     pcfg = PolicyConfig(head="direct", past_len=3, shift=2, chunk_len=6, execute=2, d_model=16,
                         heads=2, ff=16, enc_layers=1, dropout=0.0, chunk_frame="anchor")
-    cfg = tp.PolicyTrainConfig(policy=pcfg, epochs=1)
-    shapes = jax.eval_shape(lambda k: tp.init_policy(pcfg, k), jax.random.PRNGKey(0))
+    cfg = PolicyTrainConfig(policy=pcfg, epochs=1)
+    shapes = jax.eval_shape(lambda k: init_policy(pcfg, k), jax.random.PRNGKey(0))
     params = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
     rel = np.concatenate([start[:16], [0.0, 0.0, -0.01], [1, 0, 0, 0, 1, 0]])
     d = pcfg.object_dim
-    norm = tp.Normalizer(jnp.asarray(rel, jnp.float32), jnp.ones(25), jnp.zeros(25), jnp.ones(25),
+    norm = Normalizer(jnp.asarray(rel, jnp.float32), jnp.ones(25), jnp.zeros(25), jnp.ones(25),
                          jnp.zeros(d), jnp.ones(d))
-    return tp.TrainedPolicy(cfg, params, norm)
+    return TrainedPolicy(cfg, params, norm)
 
 
 def test_c_levels_equal_per_level_evaluations(anchor_policy):
@@ -244,9 +247,9 @@ def test_break_rule_on_synthetic_curves():
 def test_study_end_to_end_on_c(anchor_policy, tmp_path, capsys):
     """The study on a tiny policy: tables, figure, summary with the rule and the timings."""
     policy = anchor_policy
-    state = tp.TrainState(policy.params, tp.make_optimizer(policy.cfg).init(policy.params),
+    state = TrainState(policy.params, make_optimizer(policy.cfg).init(policy.params),
                           jnp.int32(0), jnp.int32(1))
-    tp.save_policy(tmp_path / "pol" / "checkpoints", state, policy.norm, policy.cfg)
+    save_policy(tmp_path / "pol" / "checkpoints", state, policy.norm, policy.cfg)
     from dexjax.configs import save_json
 
     save_json(ENV, tmp_path / "pol" / "task.json")

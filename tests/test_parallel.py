@@ -88,7 +88,8 @@ SWEEP_SCRIPT = textwrap.dedent(
     sys.path[:0] = [sys.argv[1], sys.argv[1] + "/../experiments"]
     import jax, numpy as np
     from test_vae import TINY, write_smooth_prior
-    from dexjax.train.vae import TrainConfig, make_data
+    from dexjax.train.vae_config import TrainConfig
+    from dexjax.train.vae_data import make_data
     import vae_sweep
 
     prior = write_smooth_prior(Path(tempfile.mkdtemp()) / "prior", num_seq=8, length=60)

@@ -13,7 +13,11 @@ from test_policy_model import TINY
 from dexjax.data.containers import Demo
 from dexjax.models.policy import ACTPolicy
 from dexjax.models.vae import VAEConfig, decode_fn, encode_fn, init_params
-from dexjax.train import policy as tp
+from dexjax.train.policy_checkpoint import load_policy, save_policy
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_data import gather_batch, make_normalizer, make_policy_data
+from dexjax.train.policy_loop import fit, init_state, make_train, trained_from_result
+from dexjax.train.policy_loss import make_decoder, policy_loss
 
 # chunk stats (in the chunk frame) and state stats differ, so the test tells them apart
 A_MEAN, A_STD, S_MEAN, S_STD = 0.1, 0.7, -0.2, 1.3
@@ -37,9 +41,9 @@ def make_demos(lengths=(20, 14), seed=0):
 def setup():
     demos = make_demos()
     vparams = init_params(VAE, jax.random.PRNGKey(1))
-    norm = tp.make_normalizer(np.full(25, A_MEAN), np.full(25, A_STD), np.full(25, S_MEAN),
+    norm = make_normalizer(np.full(25, A_MEAN), np.full(25, A_STD), np.full(25, S_MEAN),
                               np.full(25, S_STD), demos)
-    return demos, vparams, norm, tp.make_policy_data(demos, norm)
+    return demos, vparams, norm, make_policy_data(demos, norm)
 
 
 def _gram_schmidt(r6):
@@ -86,7 +90,7 @@ def test_windows_against_brute_force(setup, chunk_frame, state_source):
     cfg = dataclasses.replace(POLICY, chunk_frame=chunk_frame, state_source=state_source)
     L, n, N = cfg.past_len, cfg.shift, cfg.chunk_len
     widx = np.arange(data.num_windows)
-    batch = tp.gather_batch(data, cfg, jnp.asarray(widx))
+    batch = gather_batch(data, cfg, jnp.asarray(widx))
     w = 0
     for d in demos:
         T = d.num_frames
@@ -119,24 +123,24 @@ def test_windows_against_brute_force(setup, chunk_frame, state_source):
 
 def test_bad_demos():
     d = make_demos((5,))[0]
-    norm = tp.make_normalizer(np.zeros(25), np.ones(25), np.zeros(25), np.ones(25), [d])
+    norm = make_normalizer(np.zeros(25), np.ones(25), np.zeros(25), np.ones(25), [d])
     bad = Demo(d.actions, d.robot_state * np.nan, d.object_pose, 30.0)
     with pytest.raises(ValueError, match="robot_state has NaN"):
-        tp.make_policy_data([bad], norm)
+        make_policy_data([bad], norm)
     with pytest.raises(ValueError, match="expected >= 2"):
-        tp.make_policy_data([Demo(d.actions[:1], d.robot_state[:1], d.object_pose[:1], 30.0)], norm)
+        make_policy_data([Demo(d.actions[:1], d.robot_state[:1], d.object_pose[:1], 30.0)], norm)
     with pytest.raises(ValueError, match="no demos"):
-        tp.make_policy_data([], norm)
+        make_policy_data([], norm)
 
 
 def test_latent_loss_goes_through_the_frozen_decoder(setup):
     _, vparams, _, data = setup
-    cfg = tp.PolicyTrainConfig(policy=POLICY)
-    params = tp.init_state(cfg, jax.random.PRNGKey(0)).params
-    batch = tp.gather_batch(data, POLICY, jnp.arange(8))
-    decode = tp.make_decoder(VAE, vparams)
+    cfg = PolicyTrainConfig(policy=POLICY)
+    params = init_state(cfg, jax.random.PRNGKey(0)).params
+    batch = gather_batch(data, POLICY, jnp.arange(8))
+    decode = make_decoder(VAE, vparams)
     loss, _ = jax.jit(
-        lambda p: tp.policy_loss(p, cfg, decode, batch, jax.random.PRNGKey(0), train=False)
+        lambda p: policy_loss(p, cfg, decode, batch, jax.random.PRNGKey(0), train=False)
     )(params)
     z, _ = ACTPolicy(POLICY).apply(
         {"params": params}, batch.states, batch.object_pose, batch.state_pad
@@ -147,17 +151,17 @@ def test_latent_loss_goes_through_the_frozen_decoder(setup):
     # with per-dimension weights c [A]: mean over batch, frames and dims of c_a * err^2
     c = jnp.asarray(np.random.default_rng(0).uniform(0.1, 3.0, 25), jnp.float32)
     wloss, _ = jax.jit(
-        lambda p: tp.policy_loss(p, cfg, decode, batch, jax.random.PRNGKey(0), False, c)
+        lambda p: policy_loss(p, cfg, decode, batch, jax.random.PRNGKey(0), False, c)
     )(params)
     assert float(wloss) == pytest.approx(np.mean(np.asarray(c) * sq), rel=1e-5)
-    # the decoder's floor on the demos (dexjax.evaluate.cover, which replaced tp.vae_floor) is
+    # the decoder's floor on the demos (dexjax.evaluate.cover, which replaced vae_floor) is
     # measured on exactly the policy's target chunks (every window whose target lies inside its
     # demo), and its encoder figure is the reconstruction decode(encode_mean(tau)) of each
     from dexjax.evaluate import cover
-    from dexjax.train.vae import TrainedVAE
+    from dexjax.train.vae_checkpoint import TrainedVAE
 
     sensed = dataclasses.replace(POLICY, state_source="sensed")  # the floor anchors on states
-    tb = tp.gather_batch(data, sensed, jnp.arange(data.num_windows))
+    tb = gather_batch(data, sensed, jnp.arange(data.num_windows))
     tau = np.asarray(tb.target)[~np.asarray(tb.target_pad).any(1)]
     vae = TrainedVAE(VAE, vparams, jnp.full(25, A_MEAN), jnp.full(25, A_STD),
                      jnp.full(25, S_MEAN), jnp.full(25, S_STD))
@@ -173,8 +177,8 @@ def test_latent_loss_goes_through_the_frozen_decoder(setup):
     # the decoder is frozen: no gradient reaches its params even when asked for
     g = jax.jit(
         jax.grad(
-            lambda vp: tp.policy_loss(
-                params, cfg, tp.make_decoder(VAE, vp), batch, jax.random.PRNGKey(0), train=False
+            lambda vp: policy_loss(
+                params, cfg, make_decoder(VAE, vp), batch, jax.random.PRNGKey(0), train=False
             )[0]
         )
     )(vparams)
@@ -191,7 +195,7 @@ def linear_decoder(latent_dim, chunk_len, seed=0):
 def test_loss_falls_vmapped_over_seeds(setup, head):
     data = setup[3]
     d = POLICY.chunk_len * 25  # a latent as large as the chunk: every target is reachable
-    cfg = tp.PolicyTrainConfig(
+    cfg = PolicyTrainConfig(
         policy=dataclasses.replace(POLICY, head=head, latent_dim=d),
         epochs=12,
         batch_size=16,
@@ -199,7 +203,7 @@ def test_loss_falls_vmapped_over_seeds(setup, head):
         eval_every=4,
     )
     decode = linear_decoder(d, POLICY.chunk_len) if head == "latent" else None
-    res = jax.jit(jax.vmap(tp.make_train(cfg, data, decode)))(
+    res = jax.jit(jax.vmap(make_train(cfg, data, decode)))(
         jax.random.split(jax.random.PRNGKey(0), 2)
     )
     losses = np.asarray(res.losses)
@@ -208,14 +212,14 @@ def test_loss_falls_vmapped_over_seeds(setup, head):
     assert not np.allclose(losses[0], losses[1])  # the seeds differ
     snap = jax.tree.leaves(res.snapshots)[0]
     assert snap.shape[:2] == (2, 3)
-    last = tp.trained_from_result(cfg, res, setup[2], snapshot=2, seed_index=1)
+    last = trained_from_result(cfg, res, setup[2], snapshot=2, seed_index=1)
     for a, b in zip(jax.tree.leaves(last.params), jax.tree.leaves(res.state.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[1])
 
 
 def test_fit_matches_make_train_and_resumes(setup, tmp_path):
     _, vparams, norm, data = setup
-    cfg = tp.PolicyTrainConfig(
+    cfg = PolicyTrainConfig(
         policy=dataclasses.replace(POLICY, head="direct"),
         epochs=6,
         batch_size=16,
@@ -224,21 +228,21 @@ def test_fit_matches_make_train_and_resumes(setup, tmp_path):
         eval_every=3,
         checkpoint_every=3,
     )
-    ref = jax.jit(tp.make_train(cfg, data, None))(jax.random.PRNGKey(3))
+    ref = jax.jit(make_train(cfg, data, None))(jax.random.PRNGKey(3))
     calls = []
     short = dataclasses.replace(cfg, epochs=3)
 
-    def fit(c):
-        return tp.fit(c, data, norm, VAE, vparams, ckpt_dir=tmp_path / "ck",
+    def fit_ck(c):
+        return fit(c, data, norm, VAE, vparams, ckpt_dir=tmp_path / "ck",
                       eval_fn=lambda pol, e: calls.append(e) or {"score": float(e)}, log=None)
 
-    fit(short)
-    out = fit(cfg)
+    fit_ck(short)
+    out = fit_ck(cfg)
     assert calls == [3, 6]
     assert [r["epoch"] for r in out.evals] == [3, 6]
     np.testing.assert_allclose(out.losses, np.asarray(ref.losses), rtol=1e-4)
     assert out.losses[-1] < 0.7 * out.losses[0]  # the direct head's loss falls
-    loaded = tp.load_policy(tmp_path / "ck")
+    loaded = load_policy(tmp_path / "ck")
     assert loaded.cfg == cfg
     # (fit and make_train agree to float rounding: losses above; Adam makes near-zero-gradient
     # params differ by ~lr, so the checkpoint is compared with fit's own params)
@@ -247,7 +251,7 @@ def test_fit_matches_make_train_and_resumes(setup, tmp_path):
     assert loaded.decode is None  # the direct head keeps no VAE
     np.testing.assert_allclose(np.asarray(loaded.norm.object_std), np.asarray(norm.object_std))
     with pytest.raises(ValueError, match="differs"):
-        tp.fit(
+        fit(
             dataclasses.replace(cfg, lr=5e-3),
             data,
             norm,
@@ -260,10 +264,10 @@ def test_fit_matches_make_train_and_resumes(setup, tmp_path):
 
 def test_latent_checkpoint_round_trip(setup, tmp_path):
     _, vparams, norm, _ = setup
-    cfg = tp.PolicyTrainConfig(policy=POLICY, epochs=1)
-    state = tp.init_state(cfg, jax.random.PRNGKey(0)).replace(epoch=jnp.int32(1))
-    tp.save_policy(tmp_path, state, norm, cfg, VAE, vparams, losses=[0.5])
-    loaded = tp.load_policy(tmp_path)
+    cfg = PolicyTrainConfig(policy=POLICY, epochs=1)
+    state = init_state(cfg, jax.random.PRNGKey(0)).replace(epoch=jnp.int32(1))
+    save_policy(tmp_path, state, norm, cfg, VAE, vparams, losses=[0.5])
+    loaded = load_policy(tmp_path)
     assert loaded.cfg == cfg and loaded.vae_config == VAE
     z = jnp.ones((2, VAE.latent_dim))
     np.testing.assert_allclose(
@@ -274,14 +278,14 @@ def test_latent_checkpoint_round_trip(setup, tmp_path):
 
 
 def test_vae_mismatch():
-    data_norm = tp.make_normalizer(np.zeros(25), np.ones(25), np.zeros(25), np.ones(25),
+    data_norm = make_normalizer(np.zeros(25), np.ones(25), np.zeros(25), np.ones(25),
                                    make_demos((5,)))
-    data = tp.make_policy_data(make_demos((5,)), data_norm)
-    cfg = tp.PolicyTrainConfig(policy=dataclasses.replace(POLICY, latent_dim=4))
+    data = make_policy_data(make_demos((5,)), data_norm)
+    cfg = PolicyTrainConfig(policy=dataclasses.replace(POLICY, latent_dim=4))
     with pytest.raises(ValueError, match="does not match"):
-        tp.fit(cfg, data, data_norm, VAE, None, log=None)
+        fit(cfg, data, data_norm, VAE, None, log=None)
     with pytest.raises(ValueError, match="latent head needs a VAE"):
-        tp.fit(cfg, data, data_norm, None, None, log=None)
+        fit(cfg, data, data_norm, None, None, log=None)
 
 
 def test_latent_head_with_the_anchor_offset(setup):
@@ -291,12 +295,12 @@ def test_latent_head_with_the_anchor_offset(setup):
     head in the anchor frame uses it."""
     _, vparams, norm, data = setup
     pc = dataclasses.replace(POLICY, anchor_offset=True)
-    params = tp.init_state(tp.PolicyTrainConfig(policy=pc), jax.random.PRNGKey(0)).params
-    batch = tp.gather_batch(data, pc, jnp.arange(4))
+    params = init_state(PolicyTrainConfig(policy=pc), jax.random.PRNGKey(0)).params
+    batch = gather_batch(data, pc, jnp.arange(4))
     pred, _ = ACTPolicy(pc).apply({"params": params}, batch.states, batch.object_pose,
                                   batch.state_pad)
     assert pred.shape == (4, VAE.latent_dim + 6)
-    decode = tp.make_decoder(VAE, vparams, pc, norm)
+    decode = make_decoder(VAE, vparams, pc, norm)
     z = jax.random.normal(jax.random.PRNGKey(1), (4, VAE.latent_dim))
     plain = np.asarray(decode_fn(vparams, VAE)(z))
     zero = np.asarray(norm.actions_back(decode(jnp.concatenate([z, jnp.zeros((4, 6))], -1))))
@@ -318,6 +322,6 @@ def test_latent_head_with_the_anchor_offset(setup):
     for no_offset in (dataclasses.replace(pc, chunk_frame="absolute"),
                       dataclasses.replace(pc, head="direct"), dataclasses.replace(pc, anchor_offset=False)):
         assert no_offset.latent_output_dim == VAE.latent_dim
-        assert tp.make_decoder(VAE, vparams, no_offset, norm)(z).shape == plain.shape
+        assert make_decoder(VAE, vparams, no_offset, norm)(z).shape == plain.shape
     with pytest.raises(ValueError, match="Normalizer"):
-        tp.make_decoder(VAE, vparams, pc, None)
+        make_decoder(VAE, vparams, pc, None)

@@ -14,7 +14,9 @@ from conftest import REPO
 from test_vae import TINY, write_smooth_prior
 
 from dexjax.results import read_csv
-from dexjax.train.vae import TrainConfig, make_data, make_train
+from dexjax.train.vae_config import TrainConfig
+from dexjax.train.vae_data import make_data
+from dexjax.train.vae_loop import make_train
 
 _spec = importlib.util.spec_from_file_location("vae_sweep", REPO / "experiments" / "vae_sweep.py")
 vae_sweep = importlib.util.module_from_spec(_spec)

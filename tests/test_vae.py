@@ -172,7 +172,9 @@ def test_trained_tiny_model_reconstructs(tmp_path):
 
     In the "absolute" chunk frame (the paper's), where the chunks of the smooth prior have the
     low-dimensional synergy structure a 4-D latent can hold; the threshold was set for it."""
-    from dexjax.train.vae import TrainConfig, chunks_at, make_data, make_train
+    from dexjax.train.vae_config import TrainConfig
+    from dexjax.train.vae_data import chunks_at, make_data
+    from dexjax.train.vae_loop import make_train
 
     cfg = dataclasses.replace(TINY, chunk_frame="absolute")
     write_smooth_prior(tmp_path / "prior")

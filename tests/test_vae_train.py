@@ -17,7 +17,9 @@ from test_vae import TINY, write_smooth_prior
 
 from dexjax.train.checkpoint import Checkpointer
 from dexjax.train.metrics import MetricsLog, action_errors, read_jsonl
-from dexjax.train.vae import TrainConfig, load_vae, train_vae
+from dexjax.train.vae_checkpoint import load_vae
+from dexjax.train.vae_config import TrainConfig
+from dexjax.train.vae_loop import train_vae
 
 TCFG = TrainConfig(
     steps=40,

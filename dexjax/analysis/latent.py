@@ -217,7 +217,7 @@ def analyze_trajectory(
     """
     from dexjax.data.containers import Trajectory, load
     from dexjax.results import ResultsDir
-    from dexjax.train.vae import load_vae
+    from dexjax.train.vae_checkpoint import load_vae
 
     cfg, params, mean, std, _, _ = load_vae(vae_dir)
     traj = load(trajectory, expect=Trajectory)

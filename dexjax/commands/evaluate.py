@@ -56,7 +56,7 @@ def register(subparsers) -> None:
 def main(args: argparse.Namespace) -> int:
     from dexjax.evaluate.backends import EvalConfig, run_evaluation
     from dexjax.evaluate.metrics import format_table
-    from dexjax.train.policy import load_policy
+    from dexjax.train.policy_checkpoint import load_policy
 
     noise = one_noise(args.noise, getattr(args, "env.noise_scale"), EvalConfig().noise)
     eval_cfg = dataclass_from_args(EvalConfig(), args)

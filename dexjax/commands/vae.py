@@ -16,7 +16,7 @@ from dexjax.results import atomic_write_text
 def register(subparsers) -> None:
     from dexjax.evaluate.cover import CoverConfig
     from dexjax.models.vae import VAEConfig
-    from dexjax.train.vae import TrainConfig
+    from dexjax.train.vae_config import TrainConfig
 
     p = subparsers.add_parser("vae", help="train / analyse the chunk VAE")
     sub = p.add_subparsers(dest="vae_command", required=True)
@@ -61,7 +61,8 @@ def _add_vae_flag(parser: argparse.ArgumentParser) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from dexjax.models.vae import VAEConfig
-    from dexjax.train.vae import TrainConfig, train_vae
+    from dexjax.train.vae_config import TrainConfig
+    from dexjax.train.vae_loop import train_vae
 
     vae_base, train_base = VAEConfig(), TrainConfig()
     saved = Path(args.out) / "config.json"
@@ -91,7 +92,7 @@ def _cover(args: argparse.Namespace) -> int:
 
     from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
     from dexjax.sim.demos import load_demos, task_config
-    from dexjax.train.vae import load_vae
+    from dexjax.train.vae_checkpoint import load_vae
 
     out = Path(args.out)
     if out.suffix != ".json" or not out.parent.is_dir():

@@ -41,7 +41,7 @@ from dexjax.models.vae import decode_fn, encode_fn
 from dexjax.spaces import (OFFSET_DIM, Tolerances, chunk_in_frame, chunk_to_world, loss_weights,
                            offset_chunk)
 from dexjax.train.metrics import action_errors
-from dexjax.train.policy import window_indices
+from dexjax.train.policy_data import window_indices
 
 WITHIN_M = 0.03
 """m, a decoded replay ends within this distance of the demo's recorded final cube position."""

@@ -17,7 +17,7 @@ Everything is in normalised units (per-dimension mean/std of the VAE's prior dat
 actions, the demos' own statistics for the object pose). Padded state tokens (the start of an
 episode, where fewer than L states exist) are excluded from attention through ``state_pad``.
 
-Index convention (shared with dexjax.train.policy and dexjax.evaluate.rollout): the L input
+Index convention (shared with dexjax.train.policy_data and dexjax.evaluate.rollout): the L input
 states are those sensed at frames t-L+1 .. t (t = the latest; the state of frame t is sensed
 before the action of frame t is commanded, so it follows action t-1), and the chunk is the actions
 of frames t-L+n .. t-L+n+N-1: ``tau[j]`` is the action of frame t-L+n+j, the window of actions
@@ -26,7 +26,8 @@ k = 1..H, counted from 1 as in the paper: 0-based ``tau[L-n+k-1]``, the actions 
 t .. t+H-1. ``execute_slice`` gives that slice. (The paper's H < n + N - L is one stricter than
 these indices need; it is kept as the paper states it.)
 
-This module is pure Flax (init/apply); training lives in dexjax.train.policy.
+This module is pure Flax (init/apply); training lives in dexjax.train (policy_loop; its windows:
+policy_data; its loss: policy_loss).
 """
 
 from __future__ import annotations

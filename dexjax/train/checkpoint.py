@@ -4,7 +4,8 @@ A checkpoint directory holds one sub-folder per saved step. Each step stores nam
 (e.g. ``params``, ``opt_state``, ``extra`` = step, key, normalisation mean/std) and one JSON
 ``meta`` dict (the run's config and the shapes/dtypes of every saved leaf). Restoring against a
 target checks those shapes first, so a mismatched checkpoint gives a ValueError that names the
-leaves, and a corrupt one a ValueError that names the folder.
+leaves, and a corrupt one a ValueError that names the folder. ``open_run`` opens the checkpoints
+of a results folder (or the checkpoint folder itself) and checks which trainer wrote them.
 """
 
 from __future__ import annotations
@@ -163,6 +164,36 @@ class Checkpointer:
                 f"no checkpoint of step {step} in {self.directory}; has {steps}"
             )
         return int(step)
+
+
+# a run's "kind" in its checkpoints' meta -> (its name in messages, the meta's config key of its
+# model: a VAE's VAEConfig, a policy's PolicyTrainConfig)
+_KINDS = {"vae": ("VAE", "vae"), "policy": ("policy", "train")}
+
+
+def open_run(path: str | Path, kind: str,
+             step: int | None = None) -> tuple[Checkpointer, int, dict]:
+    """The checkpoints of a ``kind`` run ("vae" or "policy") and the meta of one of its steps.
+
+    Args:
+        path: a results folder holding checkpoints/, or the checkpoint folder itself.
+        kind: the trainer that wrote them (the meta's "kind").
+        step: which step; None = the latest.
+
+    Returns:
+        (checkpointer, step, meta).
+
+    Raises:
+        FileNotFoundError: no checkpoint in the folder, or not that step.
+        ValueError: a checkpoint of another kind or without its model's config, or a corrupt one.
+    """
+    path = Path(path)
+    ckpt = Checkpointer(path / "checkpoints" if (path / "checkpoints").is_dir() else path)
+    step, meta = ckpt.read_meta(step)
+    name, config_key = _KINDS[kind]
+    if meta.get("kind") != kind or config_key not in meta.get("config", {}):
+        raise ValueError(f"{ckpt.directory}: not a {name} checkpoint (kind={meta.get('kind')!r})")
+    return ckpt, step, meta
 
 
 def _abstract(x: Any) -> jax.ShapeDtypeStruct:

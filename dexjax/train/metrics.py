@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dexjax.progress import progress  # noqa: F401 (the VAE's bar: dexjax.train.vae)
 from dexjax.results import atomic_write_text
 from dexjax.spaces import HAND, WRIST_POS, WRIST_ROT6D, rot6d_to_matrix
 
@@ -102,9 +101,3 @@ def _plain(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return str(v)
     return v
-
-
-def mean_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, float]:
-    """Key-wise mean of numeric dict rows."""
-    rows = list(rows)
-    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]} if rows else {}

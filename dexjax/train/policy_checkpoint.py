@@ -1,0 +1,140 @@
+"""The policy's checkpoints: the TrainState a run saves, the TrainedPolicy it loads as, and
+resuming a run from its latest checkpoint.
+
+A policy checkpoint is self-contained: items ``params``, ``opt_state``, ``extra`` (step, epoch and
+the Normalizer) and, for the latent head, ``vae_params`` (the frozen decoder's); its meta holds
+kind "policy", the configs (``train``: PolicyTrainConfig, ``vae``: VAEConfig or None), the losses
+per epoch and the eval rows. Step = epochs done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from dexjax.configs import from_dict, to_dict
+from dexjax.models.policy import init_policy
+from dexjax.models.vae import VAEConfig
+from dexjax.train.checkpoint import Checkpointer, config_differences, open_run
+from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_data import Normalizer
+from dexjax.train.policy_loss import Decoder, make_decoder
+
+
+@struct.dataclass
+class TrainState:
+    """Everything that changes during training: params, optimiser state, optimiser steps and
+    epochs done (int32 scalars); saved whole by ``save_policy``."""
+
+    params: Any
+    opt_state: Any
+    step: jax.Array
+    epoch: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedPolicy:
+    """A policy ready for evaluation: config, params, normalisation and the frozen decoder.
+
+    decoder_params/vae_config are None for the direct head."""
+
+    cfg: PolicyTrainConfig
+    params: Any
+    norm: Normalizer
+    vae_config: Any = None
+    decoder_params: Any = None
+
+    @property
+    def decode(self) -> Decoder | None:
+        return make_decoder(self.vae_config, self.decoder_params, self.cfg.policy, self.norm)
+
+
+def _meta(cfg: PolicyTrainConfig, vae_cfg, losses: list[float], evals: list[dict]) -> dict:
+    return {
+        "kind": "policy",
+        "config": {"train": to_dict(cfg), "vae": None if vae_cfg is None else to_dict(vae_cfg)},
+        "losses": [float(x) for x in losses],
+        "evals": evals,
+    }
+
+
+def save_policy(
+    directory: str | Path,
+    state: TrainState,
+    norm: Normalizer,
+    cfg: PolicyTrainConfig,
+    vae_cfg=None,
+    vae_params=None,
+    losses=(),
+    evals=(),
+) -> None:
+    """Write a self-contained checkpoint (policy, optimiser, normalisation, the VAE decoder's
+    params and config) at step = epochs done."""
+    items = {
+        "params": state.params,
+        "opt_state": state.opt_state,
+        "extra": {"step": state.step, "epoch": state.epoch, "norm": norm},
+    }
+    if vae_params is not None:
+        items["vae_params"] = vae_params
+    Checkpointer(directory).save(
+        int(state.epoch), items, _meta(cfg, vae_cfg, list(losses), list(evals))
+    )
+
+
+def _norm_from(tree) -> Normalizer:
+    return Normalizer(
+        **{
+            k: jnp.asarray(tree[k])
+            for k in ("action_mean", "action_std", "state_mean", "state_std", "object_mean",
+                  "object_std")
+        }
+    )
+
+
+def load_policy(path: str | Path, step: int | None = None) -> TrainedPolicy:
+    """Read a checkpoint of ``fit``/``train_policy`` (its folder, or a results folder holding
+    checkpoints/). Raises ValueError on a non-policy or mismatched checkpoint."""
+    ckpt, step, meta = open_run(path, "policy", step)
+    cfg = from_dict(PolicyTrainConfig, meta["config"]["train"])
+    target = jax.eval_shape(functools.partial(init_policy, cfg.policy), jax.random.PRNGKey(0))
+    names = {"params": target, "extra": None}
+    vae_cfg = None
+    if meta["config"].get("vae") is not None:
+        vae_cfg = from_dict(VAEConfig, meta["config"]["vae"])
+        names["vae_params"] = None
+    items, _ = ckpt.restore(names, step=step)
+    return TrainedPolicy(
+        cfg=cfg,
+        params=items["params"],
+        norm=_norm_from(items["extra"]["norm"]),
+        vae_config=vae_cfg,
+        decoder_params=items.get("vae_params"),
+    )
+
+
+def restore_state(ckpt_dir: str | Path, cfg: PolicyTrainConfig,
+                  fresh: TrainState) -> tuple[TrainState, list[float], list[dict]]:
+    """(state, losses, evals) of the latest checkpoint in ``ckpt_dir``, which must be of ``cfg``
+    (up to ``epochs``: more epochs continue the run); ``fresh`` (``init_state``'s) gives the
+    structure, shapes and dtypes of params and optimiser state."""
+    ckpt, _, meta = open_run(ckpt_dir, "policy")
+    diff = config_differences(meta["config"]["train"], to_dict(cfg))
+    diff = [d for d in diff if not d.startswith("epochs:")]  # more epochs = continue training
+    if diff:
+        raise ValueError(f"{ckpt_dir}: checkpoint config differs from the requested one: {diff}")
+    items, _ = ckpt.restore({"params": fresh.params, "opt_state": fresh.opt_state, "extra": None})
+    extra = items["extra"]
+    state = TrainState(
+        params=items["params"],
+        opt_state=items["opt_state"],
+        step=jnp.asarray(extra["step"], jnp.int32),
+        epoch=jnp.asarray(extra["epoch"], jnp.int32),
+    )
+    return state, list(meta.get("losses", [])), list(meta.get("evals", []))

@@ -1,0 +1,229 @@
+"""Training the chunk VAE: a jit-compiled AdamW step, validation in physical units, metrics log,
+progress bar, checkpoints and resumption.
+
+Shape letters: V validation windows, B batch, N chunk length, A = 25, D latent.
+
+Two entry points share one update step:
+- ``make_train(cfg, train_cfg) -> train(key, data) -> (params, metrics)``: the whole run as one
+  pure function (a ``lax.scan`` over steps), PureJaxRL style, so seeds can be ``jax.vmap``ped
+  (``jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, data)``) and later sharded.
+- ``train_vae(cfg, train_cfg, prior, out_dir)``: the same steps in jitted blocks with a progress
+  bar, a JSON-lines metrics log, validation and checkpoints; resumes from the last checkpoint.
+
+Batches are drawn with replacement: step s uses the key fold_in(run_key, s), so a run resumed at
+any checkpoint sees exactly the batches of an uninterrupted one. An "epoch" is W / B steps.
+The data and its batches: dexjax.train.vae_data; checkpoints: dexjax.train.vae_checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from dexjax.models.vae import ChunkVAE, VAEConfig, init_params, kl_divergence, vae_loss
+from dexjax.progress import progress
+from dexjax.results import ResultsDir, write_csv
+from dexjax.spaces import loss_weights
+from dexjax.train.checkpoint import Checkpointer, config_differences
+from dexjax.train.metrics import MetricsLog, action_errors
+from dexjax.train.vae_checkpoint import TrainState, restore_state, run_config, save_state
+from dexjax.train.vae_config import TrainConfig
+from dexjax.train.vae_data import VAEData, chunks_at, make_data, sample_batch
+
+
+def make_optimizer(train_cfg: TrainConfig) -> optax.GradientTransformation:
+    """Global-norm clipping, then AdamW on a linear warm-up + cosine decay schedule."""
+    schedule = optax.warmup_cosine_decay_schedule(
+        init_value=0.0,
+        peak_value=train_cfg.lr,
+        warmup_steps=train_cfg.warmup_steps,
+        decay_steps=train_cfg.steps,
+        end_value=train_cfg.lr * train_cfg.end_lr_frac,
+    )
+    return optax.chain(
+        optax.clip_by_global_norm(train_cfg.grad_clip),
+        optax.adamw(schedule, weight_decay=train_cfg.weight_decay),
+    )
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def init_state(cfg: VAEConfig, train_cfg: TrainConfig, key: jax.Array) -> TrainState:
+    """Fresh parameters and optimiser state; ``key`` seeds initialisation and batch sampling."""
+    k_init, k_run = jax.random.split(key)
+    params = init_params(cfg, k_init)
+    opt_state = make_optimizer(train_cfg).init(params)
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=opt_state, key=k_run)
+
+
+def make_update(
+    cfg: VAEConfig, train_cfg: TrainConfig
+) -> Callable[[TrainState, VAEData], tuple[TrainState, dict]]:
+    """One optimiser step ``update(state, data) -> (state, metrics)`` (pure; jit or scan it)."""
+    tx = make_optimizer(train_cfg)
+    grad_fn = jax.grad(vae_loss, has_aux=True)
+
+    def update(state: TrainState, data: VAEData) -> tuple[TrainState, dict]:
+        k_batch, k_sample = jax.random.split(jax.random.fold_in(state.key, state.step))
+        tau = sample_batch(data, k_batch, train_cfg.batch_size, cfg, train_cfg.anchor_jitter)
+        weights = loss_weights(data.std, train_cfg.tolerances)
+        grads, metrics = grad_fn(state.params, cfg, tau, k_sample, state.step, weights)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {**metrics, "grad_norm": optax.tree.norm(grads)}
+        return state.replace(step=state.step + 1, params=params, opt_state=opt_state), metrics
+
+    return update
+
+
+def evaluate(params: Any, cfg: VAEConfig, data: VAEData) -> dict[str, jax.Array]:
+    """Validation on all of ``data.val_starts`` with z = the posterior mean.
+
+    Returns scalars: val_recon (MSE per element, normalised), val_hidden, val_kl (nats/chunk),
+    val_joint_rad (mean |error| over the 16 joints, rad), val_wrist_mm (mean |error| per wrist
+    coordinate, mm), val_wrist_dist_mm (Euclidean, mm), val_rot_deg (wrist rotation, degrees).
+    """
+    tau = chunks_at(data, data.val_starts, cfg)
+    model = ChunkVAE(cfg)
+    mean, logvar, h = model.apply({"params": params}, tau, method=ChunkVAE.encode)
+    h_hat, tau_hat = model.apply({"params": params}, mean, method=ChunkVAE.decode_hidden)
+    errs = action_errors(tau * data.std + data.mean, tau_hat * data.std + data.mean)
+    out = dict(
+        val_recon=jnp.mean((tau - tau_hat) ** 2),
+        val_hidden=jnp.mean((h - h_hat) ** 2),
+        val_kl=jnp.mean(kl_divergence(mean, logvar)),
+    )
+    out.update({f"val_{k}": jnp.mean(v) for k, v in errs.items()})
+    return out
+
+
+def make_train(
+    cfg: VAEConfig, train_cfg: TrainConfig
+) -> Callable[[jax.Array, VAEData], tuple[Any, dict]]:
+    """The whole run as one pure function ``train(key, data) -> (params, metrics)``.
+
+    metrics: ``train`` = dict of per-step [steps] arrays (loss, recon, hidden, kl, ...), ``val`` =
+    the validation scalars of ``evaluate`` after the last step. vmap over keys for seeds.
+    """
+    update = make_update(cfg, train_cfg)
+
+    def train(key: jax.Array, data: VAEData) -> tuple[Any, dict]:
+        state = init_state(cfg, train_cfg, key)
+        state, hist = jax.lax.scan(lambda s, _: update(s, data), state, None, train_cfg.steps)
+        return state.params, {"train": hist, "val": evaluate(state.params, cfg, data)}
+
+    return train
+
+
+@partial(jax.jit, static_argnums=(0, 1, 4))
+def _run_block(cfg, train_cfg, state, data, length):
+    """``length`` update steps in one compiled scan; returns (state, block-mean metrics)."""
+    update = make_update(cfg, train_cfg)
+    state, hist = jax.lax.scan(lambda s, _: update(s, data), state, None, length)
+    return state, jax.tree.map(jnp.mean, hist)
+
+
+_evaluate_jit = jax.jit(evaluate, static_argnums=1)
+
+
+def train_vae(
+    cfg: VAEConfig,
+    train_cfg: TrainConfig,
+    prior: Any,
+    out_dir: str | Path,
+    *,
+    stop_after: int | None = None,
+    show_progress: bool | None = None,
+) -> tuple[Any, dict]:
+    """Train (or resume training) the VAE on a prior; write a results folder.
+
+    ``out_dir``: config.json, metrics.jsonl (one line per block of ``log_every`` steps, with
+    validation every ``eval_every``), checkpoints/ (orbax), and at the end tables/metrics.csv and
+    summary.json. If ``out_dir`` holds checkpoints of this config, training resumes from the last.
+
+    Args:
+        cfg, train_cfg: the model and optimisation configs.
+        prior: a PriorDataset or its folder (``dexjax prior build``).
+        out_dir: the results folder.
+        stop_after: stop (after checkpointing) once this many steps are done in total; for
+            interrupted runs and tests. None = train to ``train_cfg.steps``.
+        show_progress: tqdm bar on/off (None: only on a terminal).
+
+    Returns:
+        (params, metrics): the parameters at the last step, and the last validation scalars plus
+        ``step`` and ``train_seconds`` (of this call).
+
+    Raises:
+        ValueError: ``out_dir`` holds a checkpoint of another config, or a corrupt one.
+        FloatingPointError: the loss of a block became non-finite (its state is not saved).
+    """
+    rd = ResultsDir(out_dir)
+    config = run_config(cfg, train_cfg)
+    ckpt = Checkpointer(rd.checkpoint_dir, max_to_keep=train_cfg.keep_checkpoints)
+    resumed = ckpt.latest_step()
+    if resumed is not None:
+        _, meta = ckpt.read_meta(resumed)
+        diff = config_differences(meta.get("config", {}), config)
+        if diff:
+            raise ValueError(
+                f"{out_dir} holds a VAE run with another config ({'; '.join(diff)}); use a new "
+                "--out folder or the same settings to resume"
+            )
+    data = make_data(prior, cfg.chunk_len, train_cfg.stride, train_cfg.max_val_windows,
+                     cfg.chunk_frame, train_cfg.anchor_jitter)
+    state = init_state(cfg, train_cfg, jax.random.PRNGKey(train_cfg.seed))
+    if resumed is not None:
+        state = restore_state(ckpt, resumed, state, data, out_dir, prior)
+    else:
+        rd.write_config(
+            {**config, "prior": str(prior) if isinstance(prior, (str, Path)) else None},
+            study="vae_train",
+        )
+    log = MetricsLog(rd.path / "metrics.jsonl", resume_step=resumed)
+    end = train_cfg.steps if stop_after is None else min(stop_after, train_cfg.steps)
+    step = int(state.step)
+    t0 = time.perf_counter()
+    val: dict = {}
+    bar = progress(
+        end, initial=step, desc="vae", disable=None if show_progress is None else not show_progress
+    )
+    with bar:
+        while step < end:
+            nxt = min(end, (step // train_cfg.log_every + 1) * train_cfg.log_every)
+            state, block = _run_block(cfg, train_cfg, state, data, nxt - step)
+            if not math.isfinite(float(block["loss"])):
+                raise FloatingPointError(
+                    f"the training loss is {float(block['loss'])} at step {nxt} (mean of steps "
+                    f"{step + 1}..{nxt}); expected finite. That state is not saved; the "
+                    f"checkpoints in {rd.checkpoint_dir} stay at steps {ckpt.all_steps()} (lower "
+                    f"TrainConfig.lr = {train_cfg.lr:g}?)")
+            step = nxt
+            row = {
+                "step": step,
+                **{k: float(v) for k, v in block.items()},
+                "time_s": time.perf_counter() - t0,
+            }
+            if step % train_cfg.eval_every == 0 or step == end:
+                val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
+                row.update(val)
+                save_state(ckpt, state, data, config)
+            log.write(row)
+            bar.update(nxt - bar.n)
+            bar.set_postfix(
+                loss=f"{row['loss']:.4f}",
+                **({"val_rad": f"{val['val_joint_rad']:.4f}"} if val else {}),
+            )
+    if not val:
+        val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
+    metrics = {"step": step, "train_seconds": time.perf_counter() - t0, **val}
+    if step >= train_cfg.steps:
+        write_csv(rd.table_path("metrics"), log.rows())
+        rd.write_summary(metrics)
+    return state.params, metrics
