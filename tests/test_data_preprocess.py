@@ -7,8 +7,14 @@ from scipy.spatial.transform import Rotation, Slerp
 from dexjax.data.containers import HandMotion
 from dexjax.data.filters import filter_actions, moving_average
 from dexjax.data.handframe import hand_frame, motion_from_world_keypoints, split_world_keypoints
-from dexjax.data.resample import (align_quat_signs, resample, resample_actions, resample_motion,
-                                  resample_quat, sample_positions)
+from dexjax.data.resample import (
+    align_quat_signs,
+    resample,
+    resample_actions,
+    resample_motion,
+    resample_quat,
+    sample_positions,
+)
 from dexjax.spaces import WRIST_ROT6D
 
 

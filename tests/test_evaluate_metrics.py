@@ -132,7 +132,8 @@ def test_schema_round_trip_through_the_writer_and_pandas(written):
 def test_aggregates_equal_numpy_and_a_bootstrap_written_here(written):
     """aggregate (the studies' tables) and dexjax.analysis.aggregate (pandas, on the table read
     back) against numpy means over the finite episodes and the bootstrap above, same seed."""
-    from dexjax.analysis import aggregate as frame_aggregate, load_results
+    from dexjax.analysis import aggregate as frame_aggregate
+    from dexjax.analysis import load_results
 
     rows, path = written
     agg = {r["config"]: r for r in aggregate(rows, resamples=500, seed=6)}

@@ -7,8 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from dexjax.data import generator as G
 from dexjax.data.generator import GRASPS, GeneratorConfig, generate_motions
-from dexjax.data.handframe import hand_frame, split_world_keypoints
-from dexjax.data.handframe import quat_to_matrix_np
+from dexjax.data.handframe import hand_frame, quat_to_matrix_np, split_world_keypoints
 
 PARENTS = [0, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 0, 13, 14, 15, 0, 17, 18, 19]
 CFG = GeneratorConfig(num_sequences=24, seq_len=120)

@@ -15,9 +15,9 @@ from scipy.spatial.transform import Rotation
 from dexjax.data import mano, safe_pickle
 from dexjax.data.handframe import split_world_keypoints
 from dexjax.data.loaders.arctic import load_arctic_processed, load_arctic_raw
-from dexjax.spaces import KEYPOINTS
 from dexjax.data.loaders.dexycb import load_dexycb
 from dexjax.data.loaders.grab import load_grab
+from dexjax.spaces import KEYPOINTS
 
 _FORWARD = jax.jit(mano.forward)
 PARENTS = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)

@@ -11,6 +11,7 @@ from dexjax.cli import main as cli_main
 from dexjax.commands.retarget import read_output
 from dexjax.data.containers import HandMotion, Trajectory, load, save
 from dexjax.hand.kinematics import finger_forward, forward_kinematics, load_hand
+from dexjax.ik import box_starts
 from dexjax.retarget import (
     RetargetConfig,
     bridge,
@@ -23,7 +24,6 @@ from dexjax.retarget import (
     stacked_fingers,
 )
 from dexjax.retarget.chain import finger_chain_jacobian
-from dexjax.ik import box_starts
 from dexjax.retarget.pipeline import (
     bridge_affected,
     prepare_motion,

@@ -126,9 +126,8 @@ def test_demos_show_video_without_opengl_is_one_line_exit_3(demos_dir):
 
 @needs_gl
 def test_evaluate_video_writes_k_captioned_episodes(tmp_path, monkeypatch, capsys):
-    from tests.test_cli import demos_folder, trained_by_the_pipeline
-
     from dexjax.sim.demos import read_index, task_config
+    from tests.test_cli import demos_folder, trained_by_the_pipeline
 
     task = task_config(read_index(demos_folder(tmp_path / "d", (0.4, 0.0, 0.1), episode_len=6)))
     policy = trained_by_the_pipeline(tmp_path / "policy", task, monkeypatch)

@@ -5,9 +5,18 @@ import jax
 import numpy as np
 import pytest
 
-from dexjax.data.windows import (STD_FLOOR, check_finite_frames, compute_stats, denormalize,
-                                 gather_windows, load_prior, normalize, save_prior,
-                                 split_by_sequence, window_starts)
+from dexjax.data.windows import (
+    STD_FLOOR,
+    check_finite_frames,
+    compute_stats,
+    denormalize,
+    gather_windows,
+    load_prior,
+    normalize,
+    save_prior,
+    split_by_sequence,
+    window_starts,
+)
 
 
 def _toy(lengths, seed=0):

@@ -84,9 +84,9 @@ class EvalConfig:
 
 def make_plan_fn(policy) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
     """plan(buffer [L, A], object_pose [7], pad [L]) -> tau [N, A] in physical units and world
-    coordinates, for one episode (vmap it), from a dexjax.train.policy.TrainedPolicy. A chunk in
+    coordinates, for one episode (vmap it), from a dexjax.train.policy_checkpoint.TrainedPolicy. A chunk in
     the "anchor" frame is turned back into world actions on the sensed state it starts from,
-    buffer[anchor_index] (as the training targets were made, dexjax.train.policy)."""
+    buffer[anchor_index] (as the training targets were made, dexjax.train.policy_data)."""
     cfg, norm, decode = policy.cfg.policy, policy.norm, policy.decode
     params = policy.params
 
@@ -335,7 +335,7 @@ def env_config_for(demos_dir: str | Path | None, base: Any = None):
 
 
 class EpochEvaluator:
-    """An ``eval_fn`` for dexjax.train.policy.fit (epoch curves): evaluates every condition on
+    """An ``eval_fn`` for dexjax.train.policy_loop.fit (epoch curves): evaluates every condition on
     each call and keeps every episode row (with an ``epoch`` column) in ``self.rows``.
 
     MJX conditions compile once per process (``cached_mjx_episodes``); C-MuJoCo conditions keep

@@ -14,7 +14,7 @@ that ceiling before any policy is trained (``dexjax vae cover``, and the quickst
    chunks. The encoder's own reconstruction (z = mean) is reported beside it.
 3. Replay: each demo executed open loop in C MuJoCo through decoded chunks exactly as Algorithm 1
    executes a plan (dexjax.evaluate.rollout.rollout_python_batch): at every plan the target is
-   the policy's training window at that frame (dexjax.train.policy.window_indices) of the demo's
+   the policy's training window at that frame (dexjax.train.policy_data.window_indices) of the demo's
    world actions, expressed in the frame of the SENSED state buffer[anchor_index] as at
    execution; its best-z chunk is decoded, turned back to world on that anchor, and H actions are
    executed. This is what a policy that always asks for the demo's motion could do with this
@@ -38,8 +38,14 @@ import optax
 from dexjax.evaluate.rollout import rollout_python_batch
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import decode_fn, encode_fn
-from dexjax.spaces import (OFFSET_DIM, Tolerances, chunk_in_frame, chunk_to_world, loss_weights,
-                           offset_chunk)
+from dexjax.spaces import (
+    OFFSET_DIM,
+    Tolerances,
+    chunk_in_frame,
+    chunk_to_world,
+    loss_weights,
+    offset_chunk,
+)
 from dexjax.train.metrics import action_errors
 from dexjax.train.policy_data import window_indices
 
@@ -86,7 +92,7 @@ def best_latents(vae, chunks: jax.Array, steps: int = 100, lr: float = 0.05,
     decoder (every chunk's z is independent; the loss is their sum).
 
     Args:
-        vae: a dexjax.train.vae.TrainedVAE.
+        vae: a dexjax.train.vae_checkpoint.TrainedVAE.
         chunks: [C, N, A] physical units, in the VAE's chunk_frame.
         steps, lr: Adam on z, started at the encoder's mean.
         tolerances: per-group weights of the squared error (None = plain normalised MSE).
@@ -223,7 +229,7 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
     """Floor and decoded replay of a VAE on validated demos (module docstring).
 
     Args:
-        vae: a dexjax.train.vae.TrainedVAE.
+        vae: a dexjax.train.vae_checkpoint.TrainedVAE.
         demos: the validated demos (list of dexjax.data.containers.Demo, 30 fps).
         env_cfg: the task (dexjax.sim.task.EnvConfig, e.g. dexjax.sim.demos.task_config).
         cfg: settings; cfg.policy's chunk_len and chunk_frame must be the VAE's.

@@ -4,7 +4,7 @@ Shape letters: L past states, N chunk length, H actions executed per plan, T ste
 A = 25 action dims.
 
 Algorithm 1, as implemented here (the index convention of dexjax.models.policy and
-dexjax.train.policy, so training and inference agree):
+dexjax.train.policy_data, so training and inference agree):
 
     reset; sense (s_0, o_0); buffer = [s_0] * L (padding flagged), count = 1
     repeat ceil(T / H) times:                        # one plan
@@ -21,7 +21,7 @@ The buffer holds the latest L sensed states, oldest first; ``pad[i]`` is True fo
 leading entries that still repeat s_0. The chunk's entry tau[j] stands for the action of frame
 t-L+n+j (t the latest sensed frame, sensed before its action), so tau[L-n+k-1] is the action of
 frame t+k-1: the plan at frame t executes the actions of frames t .. t+H-1, as the demos' windows
-in dexjax.train.policy pair them. H < n + N - L (PolicyConfig) keeps every executed index inside
+in dexjax.train.policy_data pair them. H < n + N - L (PolicyConfig) keeps every executed index inside
 the chunk.
 
 Two implementations with the same semantics:

@@ -8,7 +8,6 @@ import numpy as np
 
 from dexjax.data.containers import HandMotion
 from dexjax.data.handframe import motion_from_world_keypoints
-
 from dexjax.data.mano import TO_KEYPOINTS as MANO_TO_KEYPOINTS
 
 
