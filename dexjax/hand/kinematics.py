@@ -346,11 +346,6 @@ def finger_forward(hand: HandKinematics, finger: str, q_finger: jax.Array) -> ja
     return p[s] + jnp.einsum("kij,kj->ki", r[s], hand.kp_offset[np.array(kps)])
 
 
-def clip_to_limits(hand: HandKinematics, q: jax.Array) -> jax.Array:
-    """q [..., 16] rad clipped to the joint limits."""
-    return jnp.clip(q, hand.lower, hand.upper)
-
-
 def hinge_values(hand: HandKinematics, q: jax.Array) -> dict[str, jax.Array]:
     """Value of every MuJoCo hinge of the hand (the DIPs included), by joint name, from q [16] rad.
 

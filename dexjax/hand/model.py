@@ -28,7 +28,6 @@ PALM_BODY = "palm"
 CUBE_BODY = "cube"
 MOCAP_BODY = "wrist_mocap"
 GOAL_SITE = "goal"
-WRIST_WELD = "wrist_weld"
 PALM_JOINT = "palm_free"
 CUBE_JOINT = "cube_free"
 

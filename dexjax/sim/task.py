@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from dexjax.hand import model as hand_model
 from dexjax.spaces import ACTION_DIM, FINGERS, HAND_JOINTS, quat_to_rot6d
 
 SOLVERS = {"CG": mujoco.mjtSolver.mjSOL_CG, "Newton": mujoco.mjtSolver.mjSOL_NEWTON}
@@ -190,18 +191,18 @@ def task_ids(m) -> TaskIds:
         eq = [i for i in range(len(eq_type)) if eq_type[i] == int(mujoco.mjtEq.mjEQ_JOINT)
               and eq_o1[i] == dj and eq_o2[i] == pj]
         dips.append((int(qadr[dj]), int(qadr[pj]), eq[0] if eq else -1))
-    palm = _lookup(m, O.mjOBJ_BODY, "palm")
-    cube = _lookup(m, O.mjOBJ_BODY, "cube")
-    mocap_body = _lookup(m, O.mjOBJ_BODY, "wrist_mocap")
+    palm = _lookup(m, O.mjOBJ_BODY, hand_model.PALM_BODY)
+    cube = _lookup(m, O.mjOBJ_BODY, hand_model.CUBE_BODY)
+    mocap_body = _lookup(m, O.mjOBJ_BODY, hand_model.MOCAP_BODY)
     mocap = int(np.asarray(m.body_mocapid)[mocap_body])
     if mocap < 0:
-        raise ValueError("body 'wrist_mocap' is not a mocap body")
+        raise ValueError(f"body {hand_model.MOCAP_BODY!r} is not a mocap body")
     pq, pd = _free_joint(m, palm, "palm")
     cq, cd = _free_joint(m, cube, "cube")
     return TaskIds(
         hand_qadr=tuple(int(qadr[j]) for j in joints), hand_act=tuple(acts), dip=tuple(dips),
         palm_body=palm, palm_qadr=pq, palm_dadr=pd, cube_body=cube, cube_qadr=cq, cube_dadr=cd,
-        mocap_body=mocap_body, mocap=mocap, goal_site=_lookup(m, O.mjOBJ_SITE, "goal"))
+        mocap_body=mocap_body, mocap=mocap, goal_site=_lookup(m, O.mjOBJ_SITE, hand_model.GOAL_SITE))
 
 
 def configure_mjmodel(mm: mujoco.MjModel, cfg: EnvConfig) -> mujoco.MjModel:
@@ -227,9 +228,7 @@ def configure_mjmodel(mm: mujoco.MjModel, cfg: EnvConfig) -> mujoco.MjModel:
 
 def load_task_mjmodel(cfg: EnvConfig) -> mujoco.MjModel:
     """The scene as a C model, configured per cfg."""
-    from dexjax.hand.model import load_scene_mjmodel
-
-    return configure_mjmodel(load_scene_mjmodel(), cfg)
+    return configure_mjmodel(hand_model.load_scene_mjmodel(), cfg)
 
 
 def start_action(m, ids: TaskIds, cfg: EnvConfig) -> jnp.ndarray:
