@@ -37,6 +37,7 @@ import jax
 import numpy as np
 from common import print_result, random_policy
 
+from dexjax import schema as S
 from dexjax.evaluate.backends import (
     EvalConfig,
     evaluate_c,
@@ -126,8 +127,8 @@ def evaluate_pool(policy, env_cfg, ev: EvalConfig, workers: int) -> tuple[list[d
 
 
 def _accuracy(rows: list[dict]) -> dict:
-    return {"mean_final_dist_m": float(np.nanmean([r["final_dist_m"] for r in rows])),
-            "success_rate": float(np.mean([r["success"] for r in rows])), "episodes": len(rows)}
+    return {"mean_final_dist_m": float(np.nanmean([r[S.FINAL_DIST] for r in rows])),
+            "success_rate": float(np.mean([r[S.SUCCESS] for r in rows])), "episodes": len(rows)}
 
 
 def main() -> None:

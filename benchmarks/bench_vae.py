@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from common import print_result
 
+from dexjax import schema as S
 from dexjax.models.vae import VAEConfig, init_params
 from dexjax.train.vae_config import TrainConfig
 from dexjax.train.vae_data import VAEData
@@ -58,7 +59,7 @@ def jax_throughput(cfg: VAEConfig, batch: int, steps: int, frames: int, block: i
     @jax.jit
     def run(state, data):
         state, m = jax.lax.scan(lambda s, _: update(s, data), state, None, block)
-        return state, m["loss"][-1]
+        return state, m[S.LOSS][-1]
 
     state = init_state(cfg, tcfg, jax.random.PRNGKey(0))
     state, loss = run(state, data)

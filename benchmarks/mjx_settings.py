@@ -43,6 +43,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_result
 
+from dexjax import schema as S
 from dexjax.hand.model import load_scene_mjmodel
 from dexjax.sim import env as E
 from dexjax.sim.cenv import CEnv
@@ -186,8 +187,8 @@ def c_verdicts(demos: DemoSet) -> dict[str, np.ndarray]:
     lifted, nan, final = [], [], []
     for a, c in zip(demos.actions.astype(np.float64), demos.cubes):
         _, _, met = env.replay(a, cube_pos=c, start=a[0])
-        lifted.append(met["lifted"])
-        nan.append(met["nan"])
+        lifted.append(met[S.LIFTED])
+        nan.append(met[S.NAN])
         final.append(env.measure()[1][:3])
     return verdicts(lifted, nan, final, demos.recorded_final, demos.tol)
 
@@ -202,7 +203,7 @@ def replay_fn(cfg: EnvConfig):
         s = E.reset(m, cfg, jax.random.PRNGKey(0), cube_pos=cube, start=actions[0])
         s, _ = E.rollout(m, cfg, s, actions)
         met = E.episode_metrics(cfg, s)
-        return s.data.qpos[s.ids.cube_qadr:s.ids.cube_qadr + 3], met["lifted"], met["nan"]
+        return s.data.qpos[s.ids.cube_qadr:s.ids.cube_qadr + 3], met[S.LIFTED], met[S.NAN]
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
 

@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.configs import save_json, to_dict
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import EpochEvaluator, run_evaluation
@@ -195,14 +196,14 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
         if tcfg.eval_every:  # an epoch curve during training (closed loop, each noise level)
             evaluator = EpochEvaluator(prep.env_cfg, {
                 f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=cfg.seed)
-                for n in cfg.noise_levels}, head=head)
+                for n in cfg.noise_levels}, **{S.HEAD: head})
         if f"policy_{head}" in inputs:  # made by an earlier run: from the same inputs only
             check_unchanged(f"policy_{head}", inputs, _policy_inputs(out, prep))
         save_json(prep.env_cfg, out / f"policy_{head}" / TASK_FILE)
         fit = train_policy(tcfg, prep.demos, prep.vae_dir, out_dir=out / f"policy_{head}",
                            eval_fn=evaluator, log=log)
         if evaluator is not None:  # one row per episode and epoch, for the epoch curves
-            ResultsDir(out / f"policy_{head}").write_table("episodes", evaluator.rows)
+            ResultsDir(out / f"policy_{head}").write_table(S.EPISODES_TABLE.name, evaluator.rows)
         timings[f"policy_{head}_s"] = time.perf_counter() - t0
         inputs[f"policy_{head}"] = _policy_inputs(out, prep)
         eval_inputs = input_hashes([latest_checkpoint(out / f"policy_{head}")], out)
@@ -215,10 +216,10 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
             rows.extend(ep_rows)
             timings[f"eval_{head}_noise{noise:g}_s"] = time.perf_counter() - t0
             inputs[f"eval_{head}_noise{noise:g}"] = eval_inputs
-    agg = aggregate(rows, by=("config", "noise", "backend", "real_robot"))
+    agg = aggregate(rows, by=(S.CONFIG, S.NOISE, S.BACKEND, S.REAL_ROBOT))
     ev = ResultsDir(out / "eval")
-    ev.write_table("episodes", rows)
-    ev.write_table("aggregate", agg)
+    ev.write_table(S.EPISODES_TABLE.name, rows)
+    ev.write_table(S.AGGREGATE_TABLE.name, agg)
     plot_comparison(agg, ev.figure_path("comparison"))
     root.write_summary({**timings, "total_s": sum(timings.values()),  # each stage's own run
                         "inputs": inputs})
@@ -242,8 +243,8 @@ def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:
     conv = np.asarray(traj.extras["converged"])
     rd = ResultsDir(out_dir)
     save(rd.path / "real_sequence.npz", traj)
-    rd.write_table("real_sequence", [
-        {"frame": t, "finger": f, "residual_m": float(res[t, i]), "converged": bool(conv[t, i])}
+    rd.write_table(S.REAL_SEQUENCE_TABLE.name, [
+        {S.FRAME: t, S.FINGER: f, S.RESIDUAL_M: float(res[t, i]), S.CONVERGED: bool(conv[t, i])}
         for t in range(res.shape[0]) for i, f in enumerate(FINGERS)])
     plot_retarget_strip(motion, traj, rd.figure_path("strip"), cfg=rcfg)
     log(f"retargeted {res.shape[0]} frames: median fingertip residual "
@@ -260,13 +261,13 @@ def plot_comparison(agg: list[dict], path: Path) -> Path | None:
         import matplotlib.pyplot as plt
     except ImportError:
         return None
-    labels = [f"{r['config']}\nnoise {r['noise']:g}" for r in agg]
-    mean = np.asarray([r["final_dist_m"] for r in agg]) * 100
-    lo = np.asarray([r["final_dist_m_lo"] for r in agg]) * 100
-    hi = np.asarray([r["final_dist_m_hi"] for r in agg]) * 100
+    labels = [f"{r[S.CONFIG]}\nnoise {r[S.NOISE]:g}" for r in agg]
+    mean = np.asarray([r[S.FINAL_DIST] for r in agg]) * 100
+    lo = np.asarray([r[S.FINAL_DIST_LO] for r in agg]) * 100
+    hi = np.asarray([r[S.FINAL_DIST_HI] for r in agg]) * 100
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.bar(labels, mean, yerr=[mean - lo, hi - mean], capsize=4,
-           color=["C0" if r["config"] == "latent" else "C1" for r in agg])
+           color=["C0" if r[S.CONFIG] == "latent" else "C1" for r in agg])
     ax.set_ylabel("final distance to goal (cm)")
     ax.set_title("latent vs direct policy, 95% bootstrap CI")
     fig.tight_layout()
@@ -286,7 +287,7 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seed: i
     conditions = {f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=seed)
                   for n in noise_levels}
     evaluator = EpochEvaluator(prep.env_cfg, conditions, rows_path=out / "episodes.jsonl",
-                               head=head, train_seed=seed, **columns)
+                               **{S.HEAD: head, S.TRAIN_SEED: seed}, **columns)
     tcfg = policy_train_config(cfg, head, seed, epochs=epochs, eval_every=eval_every,
                                checkpoint_every=eval_every)
     if epochs in evaluator.evaluated_epochs() and _recorded_config(out) == _as_json(tcfg):

@@ -206,7 +206,7 @@ def run(cfg: NoiseCurvesConfig, dirs: list[Path], out: Path, demos: str = "",
             policy, task, ev, levels, timings=mjx_t, progress_desc=f"noise curves {name}",
             **{S.HEAD: head})]
         timings[name] = {"seconds": time.perf_counter() - t0, **mjx_t,
-                         "episodes": len(levels) * cfg.episodes_per_level}
+                         S.EPISODES: len(levels) * cfg.episodes_per_level}
     agg = aggregate(rows, by=(S.POLICY, S.HEAD, S.COMPONENT, S.NOISE))
     breaks = curve_breaks(agg, cfg.components)
     lines = break_lines(agg, breaks)
@@ -222,7 +222,7 @@ def run(cfg: NoiseCurvesConfig, dirs: list[Path], out: Path, demos: str = "",
         "break_lines": lines,
         "episodes_per_level": cfg.episodes_per_level,
         "levels": len(levels),
-        "backend": cfg.backend,
+        S.BACKEND: cfg.backend,
         "device": str(jax.devices()[0]),
         "timings": timings,
         "inputs": {n: input_hashes([latest_checkpoint(d)], out) for n, d in zip(names, dirs)},

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from dexjax import schema as S
 from dexjax.acquisition import camera as cam
 from dexjax.acquisition import geometry as geo
 from dexjax.acquisition import glove_recording as gr
@@ -127,7 +128,7 @@ def test_end_to_end_recording_to_policy_data(recorded, tmp_path):
                                   dcfg.preprocessing)
     env = CEnv(dcfg.demonstrator.env)
     robot, _, metrics = env.replay(acts[0], cube_pos=objs[0][0, :3], start=acts[0][0])
-    assert not metrics["nan"]
+    assert not metrics[S.NAN]
     demo = Demo(actions=acts[0], robot_state=robot, object_pose=objs[0], fps=dcfg.fps,
                 meta={"name": motion.meta["name"]})
     check_demo(demo, dcfg.fps)

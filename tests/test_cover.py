@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dexjax import schema as S
 from dexjax.evaluate import cover
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import VAEConfig, decode_fn, init_params
@@ -74,7 +75,7 @@ class RecordingEnv:
         self.state[16] += 0.01
 
     def metrics(self):
-        return {"lifted": True, "nan": False, "final_dist": 0.0, "success": True}
+        return {S.LIFTED: True, S.NAN: False, S.FINAL_DIST: 0.0, S.SUCCESS: True}
 
 
 def test_replay_executes_the_demo_whatever_the_sensed_offset(monkeypatch):
@@ -101,7 +102,7 @@ def test_replay_executes_the_demo_whatever_the_sensed_offset(monkeypatch):
     res = cover.replay_decoded(None, cover.CoverConfig(policy=pc), envs, demos)
     for env, d, r in zip(envs, demos, res):
         np.testing.assert_allclose(np.asarray(env.actions), d.actions, atol=1e-6)
-        assert r["lifted"] and r["within_3cm"]
+        assert r[S.LIFTED] and r["within_3cm"]
 
 
 def test_batched_python_rollout_equals_one_env_at_a_time():

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dexjax import schema as S
 from dexjax.cli import main as cli_main
 from dexjax.configs import save_json
 from dexjax.evaluate.backends import (
@@ -103,11 +104,11 @@ def test_c_backend_equals_open_loop_replay(constant_policy):
         _, _, metrics = env.replay(
             np.tile(mean, (ENV.episode_len, 1)), seed=c_seed(4, r["episode"])
         )
-        assert r["final_dist_m"] == pytest.approx(metrics["final_dist"], abs=1e-5)
+        assert r["final_dist_m"] == pytest.approx(metrics[S.FINAL_DIST], abs=1e-5)
         assert (r["lifted"], r["success"], r["nan"]) == (
-            metrics["lifted"],
-            metrics["success"],
-            metrics["nan"],
+            metrics[S.LIFTED],
+            metrics[S.SUCCESS],
+            metrics[S.NAN],
         )
 
 

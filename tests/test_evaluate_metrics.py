@@ -59,10 +59,10 @@ def test_bootstrap_edge_cases():
 
 def test_rows_and_aggregate_report_nan_episodes_apart():
     metrics = {
-        "final_dist": np.array([0.1, 0.2, np.nan, 0.4, 0.3]),
-        "success": np.array([True, False, True, False, True]),
-        "lifted": np.array([True, True, False, False, True]),
-        "nan": np.array([False, False, True, True, False]),
+        S.FINAL_DIST: np.array([0.1, 0.2, np.nan, 0.4, 0.3]),
+        S.SUCCESS: np.array([True, False, True, False, True]),
+        S.LIFTED: np.array([True, True, False, False, True]),
+        S.NAN: np.array([False, False, True, True, False]),
     }
     rows = episode_rows(metrics, "latent", seed=7, head="latent")
     assert [r["episode"] for r in rows] == [0, 1, 2, 3, 4]
@@ -106,8 +106,8 @@ def written(tmp_path):
         dist = rng.exponential(scale, 9)
         nan = np.zeros(9, bool)
         nan[4] = head == "direct"
-        rows += episode_rows({"final_dist": dist, "success": dist < 0.03, "lifted": dist < 0.1,
-                              "nan": nan}, head, seed=2, head=head, noise=1.0, backend="c")
+        rows += episode_rows({S.FINAL_DIST: dist, S.SUCCESS: dist < 0.03, S.LIFTED: dist < 0.1,
+                              S.NAN: nan}, head, seed=2, head=head, noise=1.0, backend="c")
     path = ResultsDir(tmp_path).write_table(S.EPISODES_TABLE.name, rows)
     return rows, path
 

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from dexjax import schema as S
 from dexjax.cli import main
 from dexjax.configs import to_dict
 from dexjax.data.containers import Demo
@@ -203,7 +204,7 @@ def test_kept_evaluation_episodes_export_with_their_replayed_states(tmp_path):
     run = ResultsDir(tmp_path / "eval")
     run.write_config({"env": to_dict(EnvConfig(noise_scale=1.0))}, study="evaluate")
     save_rollout(run.path / "rollouts" / "latent_ep0.npz", actions, cube, actions[0], 7,
-                 {"success": False, "final_dist": 0.1}, "latent", 1.0, 0)
+                 {S.SUCCESS: False, S.FINAL_DIST: 0.1}, "latent", 1.0, 0)
     assert main(["export", "lerobot", "--rollouts", str(tmp_path / "eval"), "--out",
                  str(tmp_path / "ds"), "--no-video"]) == 0
     data = pq.read_table(tmp_path / "ds" / "data" / "chunk-000" / "file-000.parquet")

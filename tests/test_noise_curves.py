@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dexjax import schema as S
 from dexjax.evaluate import curves as C
 from dexjax.evaluate.backends import EvalConfig, evaluate_c, evaluate_mjx, make_plan_fn
 from dexjax.models.policy import PolicyConfig, init_policy
@@ -142,8 +143,8 @@ def _fake_episodes(pol, keys, scales, timings=None):
     k = np.asarray(keys, np.float64)
     s = np.asarray(scales, np.float64)
     dist = (k[:, 0] % 997 + k[:, 1] % 991) / 1e4 + s @ np.array([1.0, 10.0, 100.0])
-    return {"final_dist": dist, "success": dist < 0.1, "lifted": k[:, 1] % 2 == 0,
-            "nan": np.zeros(len(k), bool)}
+    return {S.FINAL_DIST: dist, S.SUCCESS: dist < 0.1, S.LIFTED: k[:, 1] % 2 == 0,
+            S.NAN: np.zeros(len(k), bool)}
 
 
 def test_one_batched_mjx_call_gives_the_per_level_rows_of_evaluate_mjx():

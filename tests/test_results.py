@@ -83,11 +83,12 @@ def test_interrupted_rollout_and_figure_writes_leave_no_partial_file(tmp_path, m
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from dexjax import schema as S
     from dexjax.evaluate import backends
     from dexjax.results import savefig
 
     args = (np.zeros((3, 25)), np.zeros(3), np.zeros(25), 0,
-            {"success": True, "final_dist": 0.01}, "latent", 1.0, 0)
+            {S.SUCCESS: True, S.FINAL_DIST: 0.01}, "latent", 1.0, 0)
     rollout = backends.save_rollout(tmp_path / "r" / "latent_ep0.npz", *args)
     with monkeypatch.context() as m:
         m.setattr(np, "savez", _half_savez)

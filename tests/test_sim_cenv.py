@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scripted_replay import rollout_mujoco
 
+from dexjax import schema as S
 from dexjax.hand.model import load_scene_mjmodel
 from dexjax.sim.cenv import CEnv, quat_to_rot6d_np, rot6d_to_quat_np
 from dexjax.sim.scripted import ScriptedGraspConfig, scripted_grasp
@@ -58,7 +59,7 @@ def test_replay_matches_the_scripted_reference_rollout(env):
         track.append(env.measure()[1][:3])
     np.testing.assert_allclose(np.array(track), cube_ref, atol=1e-9)
     m = env.metrics()
-    assert m["lifted"] and not m["nan"]
+    assert m[S.LIFTED] and not m[S.NAN]
     assert env.max_lift == pytest.approx(cube_ref[:, 2].max() - cube[2], abs=1e-9)
 
 
@@ -70,13 +71,13 @@ def test_metrics_success_and_goal():
     final = probe.measure()[1][:3]
     near = CEnv(EnvConfig(goal_pos=tuple(float(x) for x in final + [0.02, 0, 0])))
     _, _, m = near.replay(actions, cube_pos=cube, start=actions[0])
-    assert m["success"] and m["final_dist"] == pytest.approx(0.02, abs=1e-9)
+    assert m[S.SUCCESS] and m[S.FINAL_DIST] == pytest.approx(0.02, abs=1e-9)
     far = CEnv(EnvConfig(goal_pos=tuple(float(x) for x in final + [0.2, 0, 0])))
     _, _, m = far.replay(actions, cube_pos=cube, start=actions[0])
-    assert not m["success"] and m["final_dist"] == pytest.approx(0.2, abs=1e-9)
+    assert not m[S.SUCCESS] and m[S.FINAL_DIST] == pytest.approx(0.2, abs=1e-9)
     still = np.repeat(actions[:1], 20, axis=0)  # never lifted
     _, _, m = near.replay(still, cube_pos=cube, start=actions[0])
-    assert not m["lifted"] and not m["success"]
+    assert not m[S.LIFTED] and not m[S.SUCCESS]
 
 
 def test_nan_is_flagged(env):
@@ -84,7 +85,7 @@ def test_nan_is_flagged(env):
     a = env._start.copy()
     a[16] = np.nan
     env.step(a)
-    assert env.metrics()["nan"] and not env.metrics()["success"]
+    assert env.metrics()[S.NAN] and not env.metrics()[S.SUCCESS]
 
 
 def test_observation_noise_fixed_per_step_and_scaled():

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dexjax import schema as S
 from dexjax.sim import env as E
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.scripted import scripted_grasp
@@ -49,9 +50,9 @@ def test_mjx_matches_c_on_replayed_actions(compiled):
         np.testing.assert_allclose(robot[b][:, 16:19], r_c[:, 16:19], atol=5e-4)
         np.testing.assert_allclose(robot[b][:, :16], r_c[:, :16], atol=5e-3)
         np.testing.assert_allclose(np.asarray(s.data.qpos[b][27:30]), final_c[1][:3], atol=5e-4)
-        assert bool(metrics["lifted"][b]) == m_c["lifted"]
-        assert float(metrics["final_dist"][b]) == pytest.approx(m_c["final_dist"], abs=5e-4)
-        assert not bool(metrics["nan"][b])
+        assert bool(metrics[S.LIFTED][b]) == m_c[S.LIFTED]
+        assert float(metrics[S.FINAL_DIST][b]) == pytest.approx(m_c[S.FINAL_DIST], abs=5e-4)
+        assert not bool(metrics[S.NAN][b])
 
 
 def test_reset_state(compiled):
@@ -132,4 +133,4 @@ def test_mjx_and_c_replays_of_demos_end_together(tmp_path):
     dist = np.linalg.norm(f_mjx - f_c, axis=1)
     print("MJX vs C final cube distance (mm):", np.round(dist * 1000, 2))
     assert np.all(dist < MJX_C_TOL)
-    assert np.all(np.asarray(met_mjx["lifted"])) and all(m["lifted"] for m in met_c)
+    assert np.all(np.asarray(met_mjx[S.LIFTED])) and all(m[S.LIFTED] for m in met_c)

@@ -60,7 +60,7 @@ class Replay:
     Attributes:
         robot_state: [T, 25] (dexjax.spaces layout) before each action.
         object_pose: [T, 7] m + quaternion (w, x, y, z) before each action.
-        metrics: CEnv.metrics() after the last action (final_dist m, lifted, success, nan).
+        metrics: CEnv.metrics() after the last action (final_dist_m, lifted, success, nan).
     """
 
     robot_state: np.ndarray

@@ -253,8 +253,8 @@ def save_rollout(path: Path, actions: np.ndarray, cube_pos: np.ndarray, start: n
     atomically (dexjax.results.atomic_open)."""
     with atomic_open(path, "wb") as fh:
         np.savez(fh, actions=np.asarray(actions, np.float32), cube_pos=cube_pos, start=start,
-                 **{S.SEED: seed, S.SUCCESS: bool(metrics["success"]),
-                    S.ROLLOUT_FINAL_DIST: float(metrics["final_dist"]), S.ROLLOUT_POLICY: policy,
+                 **{S.SEED: seed, S.SUCCESS: bool(metrics[S.SUCCESS]),
+                    S.ROLLOUT_FINAL_DIST: float(metrics[S.FINAL_DIST]), S.ROLLOUT_POLICY: policy,
                     S.ROLLOUT_NOISE: noise, S.EPISODE: episode, S.FPS: 30.0})
     return path
 
@@ -348,7 +348,7 @@ class EpochEvaluator:
         env_cfg: the task.
         conditions: name -> EvalConfig (e.g. {"clean": EvalConfig(noise=0.0), "noisy": ...}).
         rows_path: where the rows live between runs (None: memory only).
-        extra: constant columns of every row (e.g. head="latent", demos=15).
+        extra: constant columns of every row (e.g. {S.HEAD: "latent", S.NUM_DEMOS: 15}).
 
     Returns (per call): {"<name>/<column>"} for the columns of
     dexjax.schema.POLICY_EVALS_TABLE.per_condition (final_dist_m, success_rate, nan_episodes).

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from dexjax import schema as S
 from dexjax.evaluate.rollout import rollout_python_batch
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import decode_fn, encode_fn
@@ -262,7 +263,7 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
     encoder = _summary(chunk_errors(chunks, decode_chunks(vae, z0)))
 
     envs = [CEnv(dataclasses.replace(env_cfg, noise_scale=0.0)) for _ in demos]
-    per_demo = [{k: r[k] for k in ("name", "lifted", "within_3cm", "final_error_m")}
+    per_demo = [{k: r[k] for k in ("name", S.LIFTED, "within_3cm", "final_error_m")}
                 for r in replay_decoded(vae, cfg, envs, demos)]
     cov = {k: (coverage or {}).get(k) for k in ("demo_nn_rad_median", "prior_nn_rad_median")}
     cov.update({k: v for k, v in (coverage or {}).items() if k not in cov})
@@ -270,7 +271,7 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
         "floor": floor,
         "encoder": encoder,
         "replay": {"demos": len(demos),
-                   "lifted_rate": float(np.mean([r["lifted"] for r in per_demo])),
+                   S.LIFTED_RATE: float(np.mean([r[S.LIFTED] for r in per_demo])),
                    "within_3cm_rate": float(np.mean([r["within_3cm"] for r in per_demo])),
                    "per_demo": per_demo},
         "coverage": cov,
@@ -303,7 +304,7 @@ def format_cover(report: dict) -> str:
     lines = ["decoder floor on the demos (median / p95 over chunks):",
              f"  best z      {errors(report['floor'])}",
              f"  encoder z   {errors(report['encoder'])}",
-             f"decoded replay of {r['demos']} demos: lifted {r['lifted_rate']:.0%}, within 3 cm "
+             f"decoded replay of {r['demos']} demos: lifted {r[S.LIFTED_RATE]:.0%}, within 3 cm "
              f"of the recorded end {r['within_3cm_rate']:.0%}"]
     if c.get("demo_nn_rad_median") is not None:
         demo, prior = c["demo_nn_rad_median"], c["prior_nn_rad_median"]

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.evaluate.backends import EvalConfig, evaluate_c, make_plan_fn, mjx_episode_fn
 from dexjax.evaluate.metrics import episode_rows
 from dexjax.parallel import make_sharded
@@ -116,8 +117,8 @@ def evaluate_levels_mjx(policy, env_cfg, eval_cfg: EvalConfig,
     rows = []
     for k, level in enumerate(levels):
         part = {name: v[k * n:(k + 1) * n] for name, v in res.items()}
-        rows += episode_rows(part, level_name(level), eval_cfg.seed, component=level[0],
-                             noise=level[1], **extra)
+        rows += episode_rows(part, level_name(level), eval_cfg.seed,
+                             **{S.COMPONENT: level[0], S.NOISE: level[1]}, **extra)
     return rows
 
 
@@ -134,8 +135,8 @@ def evaluate_levels_c(policy, env_cfg, eval_cfg: EvalConfig,
         ev = dataclasses.replace(eval_cfg, noise=scale, keep_rollouts=0)
         desc = progress_desc and f"{progress_desc} {component} x{scale:g}"
         rows += evaluate_c(policy, env_cfg, ev, level_name((component, scale)), env=env,
-                           plan_fn=plan, progress_desc=desc, component=component, noise=scale,
-                           **extra)
+                           plan_fn=plan, progress_desc=desc,
+                           **{S.COMPONENT: component, S.NOISE: scale}, **extra)
     return rows
 
 
@@ -144,7 +145,7 @@ def evaluate_levels(policy, env_cfg, eval_cfg: EvalConfig, levels: Sequence[tupl
     """Dispatch on ``eval_cfg.backend`` (``evaluate_levels_mjx`` or ``evaluate_levels_c``); rows
     carry component, noise, backend and real_robot columns (+ ``extra``). ``timings``: MJX only
     (compile_s, run_s); ``progress_desc``: C only."""
-    extra = {"backend": eval_cfg.backend, "real_robot": eval_cfg.real_robot, **extra}
+    extra = {S.BACKEND: eval_cfg.backend, S.REAL_ROBOT: eval_cfg.real_robot, **extra}
     if eval_cfg.backend == "mjx":
         return evaluate_levels_mjx(policy, env_cfg, eval_cfg, levels, timings=timings, **extra)
     return evaluate_levels_c(policy, env_cfg, eval_cfg, levels, progress_desc=progress_desc,
@@ -156,9 +157,9 @@ def with_clean_points(agg: Sequence[Mapping]) -> list[dict]:
     the scale-0 point of every other component's curve (same other columns), so that each curve
     starts at scale 0."""
     rows = [dict(r) for r in agg]
-    others = list(dict.fromkeys(r["component"] for r in rows if r["component"] != "all"))
-    clean = [r for r in rows if r["noise"] == 0 and r["component"] == "all"]
-    return rows + [{**r, "component": c} for r in clean for c in others]
+    others = list(dict.fromkeys(r[S.COMPONENT] for r in rows if r[S.COMPONENT] != "all"))
+    clean = [r for r in rows if r[S.NOISE] == 0 and r[S.COMPONENT] == "all"]
+    return rows + [{**r, S.COMPONENT: c} for r in clean for c in others]
 
 
 def break_scale(curve: Sequence[Mapping]) -> float | None:
@@ -174,16 +175,16 @@ def break_scale(curve: Sequence[Mapping]) -> float | None:
     Raises:
         ValueError: no noise-0 row, or several rows of one scale.
     """
-    scales = [float(r["noise"]) for r in curve]
+    scales = [float(r[S.NOISE]) for r in curve]
     if len(set(scales)) != len(scales):
         raise ValueError(f"break_scale: noise scales {scales} repeat; give one policy and "
                          "component's curve")
-    clean = [r for r in curve if float(r["noise"]) == 0]
+    clean = [r for r in curve if float(r[S.NOISE]) == 0]
     if not clean:
         raise ValueError(f"break_scale: no clean (noise 0) row among scales {scales}")
-    if not float(clean[0]["success_rate_lo"]) > 0:
+    if not float(clean[0][S.SUCCESS_RATE_LO]) > 0:
         return None
-    half = 0.5 * float(clean[0]["success_rate"])
-    broken = [float(r["noise"]) for r in curve
-              if float(r["noise"]) > 0 and float(r["success_rate_hi"]) < half]
+    half = 0.5 * float(clean[0][S.SUCCESS_RATE])
+    broken = [float(r[S.NOISE]) for r in curve
+              if float(r[S.NOISE]) > 0 and float(r[S.SUCCESS_RATE_HI]) < half]
     return min(broken) if broken else None

@@ -147,7 +147,7 @@ def episode_rows(
     """Rows from per-episode metric arrays.
 
     Args:
-        metrics: {"final_dist": [K] m, "success": [K], "lifted": [K], "nan": [K]} (the envs'
+        metrics: {S.FINAL_DIST: [K] m, S.SUCCESS: [K], S.LIFTED: [K], S.NAN: [K]} (the envs'
             episode_metrics, batched; or lists of the C env's dicts merged), and optionally the
             dexjax.schema.MOTION_COLUMNS [K] (mm; dexjax.evaluate.rollout.command_steps).
         config: a name for the condition (e.g. "latent/noise=1").
@@ -158,11 +158,11 @@ def episode_rows(
     Returns:
         K dicts with EPISODE_COLUMNS (+ extra); a NaN episode has final_dist_m = nan.
     """
-    # the simulators' metric keys (dexjax.sim.task / cenv episode metrics)
-    dist = np.asarray(metrics["final_dist"], float).reshape(-1)
-    nan = np.asarray(metrics["nan"], bool).reshape(-1) | ~np.isfinite(dist)
-    success = np.asarray(metrics["success"], bool).reshape(-1)
-    lifted = np.asarray(metrics["lifted"], bool).reshape(-1)
+    # the simulators' metric keys (dexjax.sim.env.episode_metrics, dexjax.sim.cenv.CEnv.metrics)
+    dist = np.asarray(metrics[S.FINAL_DIST], float).reshape(-1)
+    nan = np.asarray(metrics[S.NAN], bool).reshape(-1) | ~np.isfinite(dist)
+    success = np.asarray(metrics[S.SUCCESS], bool).reshape(-1)
+    lifted = np.asarray(metrics[S.LIFTED], bool).reshape(-1)
     motion = {c: np.asarray(metrics[c], float).reshape(-1) for c in S.MOTION_COLUMNS
               if c in metrics}
     return [

@@ -11,6 +11,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.configs import to_dict
 from dexjax.data.containers import Demo, Trajectory
 from dexjax.data.preprocess import mean_start_action
@@ -118,16 +119,16 @@ def _validate(env, actions: np.ndarray, object_pose: np.ndarray, tol: float) -> 
     final = env.measure()[1][:3]
     err = float(np.linalg.norm(final - object_pose[-1, :3]))
     reasons = []
-    if met["nan"]:
+    if met[S.NAN]:
         reasons.append("NaN in the physics")
-    if not met["lifted"]:
+    if not met[S.LIFTED]:
         reasons.append("cube not lifted")
     if err >= tol:
         reasons.append(f"final object position {err * 1000:.0f} mm from the recorded one "
                        f"(tolerance {tol * 1000:.0f} mm)")
     return {"passed": not reasons, "reason": "; ".join(reasons),
             "recorded_final_pos": object_pose[-1, :3].tolist(), "replay_final_pos": final.tolist(),
-            "replay_error": err, "lifted": bool(met["lifted"]), "nan": bool(met["nan"]),
+            "replay_error": err, "lifted": bool(met[S.LIFTED]), "nan": bool(met[S.NAN]),
             "robot_state": robot}
 
 

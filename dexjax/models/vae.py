@@ -27,6 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from dexjax import schema as S
 from dexjax.spaces import ACTION_DIM, check_chunk_frame
 
 
@@ -187,7 +188,7 @@ def vae_loss(
     kl = jnp.mean(kl_divergence(out["mean"], out["logvar"]))
     w = kl_weight(cfg, step)
     loss = recon + hidden + w * kl
-    return loss, dict(loss=loss, recon=recon, hidden=hidden, kl=kl, kl_weight=w)
+    return loss, {S.LOSS: loss, S.RECON: recon, S.HIDDEN: hidden, S.KL: kl, S.KL_WEIGHT: w}
 
 
 def encode_fn(params: dict, cfg: VAEConfig) -> Callable[[jax.Array], tuple[jax.Array, ...]]:

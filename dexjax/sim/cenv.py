@@ -7,7 +7,7 @@ Same scene, same action and measurement definitions (dexjax.sim.task), same nois
     env.reset(seed, cube_pos=None)
     env.step(action)                  # [25], held for cfg.ctrl_dt seconds
     robot_state, object_pose = env.observe()
-    env.metrics()                     # final_dist m, lifted, success, nan
+    env.metrics()                     # final_dist_m, lifted, success, nan
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.sim import noise
 from dexjax.sim.task import (
     EnvConfig,
@@ -166,12 +167,12 @@ class CEnv:
         return noise.apply_noise(np, robot, obj, self._eps, scale)
 
     def metrics(self) -> dict[str, float | bool]:
-        """final_dist (m, cube to goal), lifted, success and nan of the episode so far."""
+        """S.FINAL_DIST (m, cube to goal), S.LIFTED, S.SUCCESS and S.NAN of the episode so far."""
         cube = self.data.qpos[self.ids.cube_qadr:self.ids.cube_qadr + 3]
         dist = float(np.linalg.norm(cube - self.goal))
         lifted = self.max_lift > self.cfg.lift_height
         success = bool(dist < self.cfg.success_threshold and lifted and not self.nan)
-        return {"final_dist": dist, "lifted": bool(lifted), "success": success, "nan": self.nan}
+        return {S.FINAL_DIST: dist, S.LIFTED: bool(lifted), S.SUCCESS: success, S.NAN: self.nan}
 
     def replay(self, actions: np.ndarray, seed: int = 0, cube_pos: np.ndarray | None = None,
                start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:

@@ -39,6 +39,7 @@ import math
 
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.data import generator
 from dexjax.data.containers import HandMotion
 from dexjax.data.handframe import hand_frame, matrix_to_quat_np, quat_to_matrix_np
@@ -350,7 +351,7 @@ def record_object_track(motion: HandMotion, actions: np.ndarray, cfg: Demonstrat
     oq = noise.quat_mul(np, noise.rotvec_to_quat(np, rng.normal(0, cfg.tag_rot_sigma, (n, 3))),
                         obj[:, 3:7])
     place = np.asarray(motion.meta["place_target"], float)
-    meta = {**motion.meta, "sim_lifted": bool(metrics["lifted"]), "sim_nan": bool(metrics["nan"]),
+    meta = {**motion.meta, "sim_lifted": bool(metrics[S.LIFTED]), "sim_nan": bool(metrics[S.NAN]),
             "sim_final_pos": track[-1, :3].tolist(),
             "sim_place_error": float(np.linalg.norm(track[-1, :3] - place))}
     return dataclasses.replace(motion, object_pose=np.concatenate([opos, oq], axis=1), meta=meta)

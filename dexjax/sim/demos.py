@@ -36,6 +36,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
 from dexjax.data.preprocess import (
@@ -204,9 +205,9 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, retarget: Retarget, log=pr
         final = env.measure()[1][:3]
         err = float(np.linalg.norm(final - objs[i][-1, :3]))
         reasons = []
-        if met["nan"]:
+        if met[S.NAN]:
             reasons.append("NaN in the physics")
-        if not met["lifted"]:
+        if not met[S.LIFTED]:
             reasons.append("cube not lifted")
         if err >= cfg.validate_tol:
             reasons.append(f"final object position {err * 1000:.0f} mm from the recorded one "
@@ -218,7 +219,7 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, retarget: Retarget, log=pr
             "reason": "; ".join(reasons), "frames": len(acts[i]),
             "raw_frames": motions[i].num_frames, "seed": cfg.seed + i,
             "recorded_final_pos": objs[i][-1, :3].tolist(), "replay_final_pos": final.tolist(),
-            "replay_error": err, "lifted": bool(met["lifted"]), "nan": bool(met["nan"]),
+            "replay_error": err, "lifted": bool(met[S.LIFTED]), "nan": bool(met[S.NAN]),
             "dtw_cost": float(al.costs[i]),
             "max_fingertip_residual": None if res is None else float(np.nanmax(res)),
         })

@@ -4,7 +4,7 @@
     state = reset(m, cfg, key)                  # or cube_pos=[3] for a given cube start
     state = step(m, cfg, state, action)         # action [25], held for cfg.ctrl_dt seconds
     robot_state, object_pose = observe(state)   # [25], [7], noisy per cfg.noise_scale
-    episode_metrics(cfg, state)                 # final_dist m, lifted, success, nan
+    episode_metrics(cfg, state)                 # final_dist_m, lifted, success, nan
 
 Every function works on one episode; batch with jax.vmap (``jax.jit(jax.vmap(step, (None, None,
 0, 0)))`` with cfg closed over or static). The task's definition (action, measurements, metrics)
@@ -21,6 +21,7 @@ import mujoco
 from flax import struct
 from mujoco import mjx
 
+from dexjax import schema as S
 from dexjax.sim import noise
 from dexjax.sim.task import (
     EnvConfig,
@@ -176,12 +177,12 @@ def observe(state: EnvState) -> tuple[jax.Array, jax.Array]:
 
 
 def episode_metrics(cfg: EnvConfig, state: EnvState) -> dict[str, jax.Array]:
-    """final_dist (m, cube to goal), lifted, success and nan of the episode so far."""
+    """S.FINAL_DIST (m, cube to goal), S.LIFTED, S.SUCCESS and S.NAN of the episode so far."""
     cube = state.data.qpos[state.ids.cube_qadr:state.ids.cube_qadr + 3]
     dist = jnp.linalg.norm(cube - state.goal)
     lifted = state.max_lift > cfg.lift_height
     success = (dist < cfg.success_threshold) & lifted & ~state.nan
-    return {"final_dist": dist, "lifted": lifted, "success": success, "nan": state.nan}
+    return {S.FINAL_DIST: dist, S.LIFTED: lifted, S.SUCCESS: success, S.NAN: state.nan}
 
 
 def rollout(m: mjx.Model, cfg: EnvConfig, state: EnvState, actions: jax.Array

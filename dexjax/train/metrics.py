@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dexjax import schema as S
 from dexjax.results import atomic_write_text
 from dexjax.spaces import HAND, WRIST_POS, WRIST_ROT6D, rot6d_to_matrix
 
@@ -63,7 +64,7 @@ class MetricsLog:
         rows = []
         if resume_step is not None and self.path.exists():
             rows = [r for r in read_jsonl(self.path, drop_partial_last=True)
-                    if r.get("step", 0) <= resume_step]
+                    if r.get(S.STEP, 0) <= resume_step]
         atomic_write_text(self.path, "".join(json.dumps(r) + "\n" for r in rows))
 
     def write(self, row: Mapping[str, Any]) -> None:

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from dexjax import schema as S
 from dexjax.models.policy import PolicyConfig, init_policy
 from dexjax.results import ResultsDir
 from dexjax.sim.demos import load_demos
@@ -120,7 +121,7 @@ def make_train(
     def run_epochs(state, run_key, length):
         def body(st, _):
             st, m = epoch(st, data, epoch_key(run_key, st.epoch))
-            return st, m["loss"]
+            return st, m[S.LOSS]
 
         return jax.lax.scan(body, state, None, length=length)
 
@@ -205,9 +206,9 @@ def fit(
     while int(state.epoch) < cfg.epochs:
         state, metrics = epoch(state, data, epoch_key(k_run, state.epoch))
         e = int(state.epoch)
-        losses.append(float(metrics["loss"]))
+        losses.append(float(metrics[S.LOSS]))
         if cfg.eval_every and e % cfg.eval_every == 0 and eval_fn is not None:
-            evals.append({"epoch": e, **eval_fn(snapshot(state), e)})
+            evals.append({S.EPOCH: e, **eval_fn(snapshot(state), e)})
         if log and (e == 1 or e % max(1, cfg.epochs // 10) == 0 or e == cfg.epochs):
             log(f"epoch {e}/{cfg.epochs} loss {losses[-1]:.4f} ({time.perf_counter() - t0:.1f} s)")
         ckpt_now = e == cfg.epochs or (cfg.checkpoint_every and e % cfg.checkpoint_every == 0)
@@ -254,11 +255,10 @@ def train_policy(
         ckpt_dir = rd.checkpoint_dir
     result = fit(cfg, data, norm, vae_cfg, vae_params, ckpt_dir=ckpt_dir, eval_fn=eval_fn, log=log)
     if rd is not None:
-        rd.write_table(
-            "policy_loss", [{"epoch": i + 1, "loss": v} for i, v in enumerate(result.losses)]
-        )
+        rd.write_table(S.POLICY_LOSS_TABLE.name,
+                       [{S.EPOCH: i + 1, S.LOSS: v} for i, v in enumerate(result.losses)])
         if result.evals:
-            rd.write_table("policy_evals", result.evals)
+            rd.write_table(S.POLICY_EVALS_TABLE.name, result.evals)
     return result
 
 

@@ -17,6 +17,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from dexjax import schema as S
 from dexjax.models.policy import ACTPolicy, PolicyConfig, chunk_from_prediction
 from dexjax.models.vae import decode_fn
 from dexjax.spaces import offset_chunk
@@ -78,4 +79,4 @@ def policy_loss(
     mse = jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
     kl = jnp.mean(kl)
     loss = mse + (pc.style_kl_weight * kl if pc.style_latent else 0.0)
-    return loss, {"loss": loss, "mse": mse, "kl": kl}
+    return loss, {S.LOSS: loss, "mse": mse, "kl": kl}

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from dexjax import schema as S
 from dexjax.models.vae import ChunkVAE, VAEConfig, init_params, kl_divergence, vae_loss
 from dexjax.progress import progress
 from dexjax.results import ResultsDir, write_csv
@@ -77,10 +78,15 @@ def make_update(
         grads, metrics = grad_fn(state.params, cfg, tau, k_sample, state.step, weights)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        metrics = {**metrics, "grad_norm": optax.tree.norm(grads)}
+        metrics = {**metrics, S.GRAD_NORM: optax.tree.norm(grads)}
         return state.replace(step=state.step + 1, params=params, opt_state=opt_state), metrics
 
     return update
+
+
+_VAL_ERRORS = {"joint_rad": S.VAL_JOINT_RAD, "wrist_mm": S.VAL_WRIST_MM,
+               "wrist_dist_mm": S.VAL_WRIST_DIST_MM, "rot_deg": S.VAL_ROT_DEG}
+"""The validation column of each error of dexjax.train.metrics.action_errors."""
 
 
 def evaluate(params: Any, cfg: VAEConfig, data: VAEData) -> dict[str, jax.Array]:
@@ -95,13 +101,12 @@ def evaluate(params: Any, cfg: VAEConfig, data: VAEData) -> dict[str, jax.Array]
     mean, logvar, h = model.apply({"params": params}, tau, method=ChunkVAE.encode)
     h_hat, tau_hat = model.apply({"params": params}, mean, method=ChunkVAE.decode_hidden)
     errs = action_errors(tau * data.std + data.mean, tau_hat * data.std + data.mean)
-    out = dict(
-        val_recon=jnp.mean((tau - tau_hat) ** 2),
-        val_hidden=jnp.mean((h - h_hat) ** 2),
-        val_kl=jnp.mean(kl_divergence(mean, logvar)),
-    )
-    out.update({f"val_{k}": jnp.mean(v) for k, v in errs.items()})
-    return out
+    return {
+        S.VAL_RECON: jnp.mean((tau - tau_hat) ** 2),
+        S.VAL_HIDDEN: jnp.mean((h - h_hat) ** 2),
+        S.VAL_KL: jnp.mean(kl_divergence(mean, logvar)),
+        **{col: jnp.mean(errs[k]) for k, col in _VAL_ERRORS.items()},
+    }
 
 
 def make_train(
@@ -198,17 +203,17 @@ def train_vae(
         while step < end:
             nxt = min(end, (step // train_cfg.log_every + 1) * train_cfg.log_every)
             state, block = _run_block(cfg, train_cfg, state, data, nxt - step)
-            if not math.isfinite(float(block["loss"])):
+            if not math.isfinite(float(block[S.LOSS])):
                 raise FloatingPointError(
-                    f"the training loss is {float(block['loss'])} at step {nxt} (mean of steps "
+                    f"the training loss is {float(block[S.LOSS])} at step {nxt} (mean of steps "
                     f"{step + 1}..{nxt}); expected finite. That state is not saved; the "
                     f"checkpoints in {rd.checkpoint_dir} stay at steps {ckpt.all_steps()} (lower "
                     f"TrainConfig.lr = {train_cfg.lr:g}?)")
             step = nxt
             row = {
-                "step": step,
+                S.STEP: step,
                 **{k: float(v) for k, v in block.items()},
-                "time_s": time.perf_counter() - t0,
+                S.TIME_S: time.perf_counter() - t0,
             }
             if step % train_cfg.eval_every == 0 or step == end:
                 val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
@@ -217,13 +222,13 @@ def train_vae(
             log.write(row)
             bar.update(nxt - bar.n)
             bar.set_postfix(
-                loss=f"{row['loss']:.4f}",
-                **({"val_rad": f"{val['val_joint_rad']:.4f}"} if val else {}),
+                loss=f"{row[S.LOSS]:.4f}",
+                **({"val_rad": f"{val[S.VAL_JOINT_RAD]:.4f}"} if val else {}),
             )
     if not val:
         val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
-    metrics = {"step": step, "train_seconds": time.perf_counter() - t0, **val}
+    metrics = {S.STEP: step, "train_seconds": time.perf_counter() - t0, **val}
     if step >= train_cfg.steps:
-        write_csv(rd.table_path("metrics"), log.rows())
+        write_csv(rd.table_path(S.VAE_METRICS_TABLE.name), log.rows())
         rd.write_summary(metrics)
     return state.params, metrics
