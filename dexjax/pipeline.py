@@ -160,7 +160,8 @@ def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: Quickst
     policy's chunking and tolerances, written to ``path`` (JSON)."""
     from dexjax.train.vae_checkpoint import load_vae
 
-    cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances)
+    cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances,
+                            blend=cfg.eval.blend)
     report = cover_report(prior_dir, load_vae(vae_dir), demos, env_cfg, cover_cfg)
     atomic_write_text(path, json.dumps(report, indent=2) + "\n")
     return report

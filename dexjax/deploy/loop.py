@@ -22,7 +22,7 @@ import numpy as np
 from dexjax import spaces
 from dexjax.deploy import franka
 from dexjax.deploy.interface import FixedRate, Robot
-from dexjax.evaluate.rollout import check_blend, rollout_python
+from dexjax.evaluate.rollout import DEFAULT_BLEND, check_blend, rollout_python
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +41,7 @@ class DeployConfig:
     num_steps: int = 300
     mount: franka.ArmMount = franka.ArmMount()
     max_ik_error_m: float = 0.005
-    blend: str = "crossfade"
+    blend: str = DEFAULT_BLEND
 
     def __post_init__(self):
         check_blend(self.blend, "DeployConfig.blend")

@@ -21,7 +21,13 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.evaluate.metrics import aggregate, episode_rows
-from dexjax.evaluate.rollout import check_blend, command_steps, rollout, rollout_python
+from dexjax.evaluate.rollout import (
+    DEFAULT_BLEND,
+    check_blend,
+    command_steps,
+    rollout,
+    rollout_python,
+)
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
 from dexjax.progress import progress
@@ -66,7 +72,7 @@ class EvalConfig:
     batch: int = 256
     num_steps: int = 0
     keep_rollouts: int = 0
-    blend: str = "crossfade"
+    blend: str = DEFAULT_BLEND
 
     def __post_init__(self):
         check_blend(self.blend, "EvalConfig.blend")

@@ -36,7 +36,7 @@ import numpy as np
 import optax
 
 from dexjax import schema as S
-from dexjax.evaluate.rollout import rollout_python_batch
+from dexjax.evaluate.rollout import DEFAULT_BLEND, check_blend, rollout_python_batch
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import decode_fn, encode_fn
 from dexjax.spaces import (
@@ -69,6 +69,8 @@ class CoverConfig:
         lr: Adam learning rate on z (normalised latent units).
         tolerances: the weights of the search's loss (as in training; None = plain MSE).
         batch: chunks per optimiser batch (bounds memory).
+        blend: how the replay's plans meet (dexjax.evaluate.rollout.BLENDS), as the policies
+            are executed (EvalConfig.blend).
     """
 
     policy: PolicyConfig = PolicyConfig()
@@ -76,6 +78,7 @@ class CoverConfig:
     lr: float = 0.05
     tolerances: Tolerances | None = Tolerances()
     batch: int = 8192
+    blend: str = DEFAULT_BLEND
 
     def __post_init__(self):
         for name in ("steps", "batch"):
@@ -84,6 +87,7 @@ class CoverConfig:
                 raise ValueError(f"CoverConfig.{name} is {v!r}; expected a positive int")
         if not self.lr > 0:
             raise ValueError(f"CoverConfig.lr is {self.lr!r}; expected > 0")
+        check_blend(self.blend, "CoverConfig.blend")
 
 
 def best_latents(vae, chunks: jax.Array, steps: int = 100, lr: float = 0.05,
@@ -215,7 +219,7 @@ def replay_decoded(vae, cfg: CoverConfig, envs: Sequence, demos: Sequence) -> li
                             cfg.lr, cfg.tolerances, pc.uses_anchor_offset)
         return np.asarray(chunk_to_world(decode_chunks(vae, z), anchors, pc.chunk_frame))
 
-    rollout_python_batch(pc, plan, list(envs), steps)
+    rollout_python_batch(pc, plan, list(envs), steps, blend=cfg.blend)
     out = []
     for env, d in zip(envs, demos):
         final = np.asarray(env.measure()[1][:3])
@@ -277,7 +281,8 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
         "coverage": cov,
         "settings": {"chunks": int(len(chunks)), "steps": cfg.steps, "lr": cfg.lr,
                      "chunk_frame": pc.chunk_frame, "past_len": pc.past_len, "shift": pc.shift,
-                     "execute": pc.execute, "anchor_offset": pc.uses_anchor_offset},
+                     "execute": pc.execute, "anchor_offset": pc.uses_anchor_offset,
+                     "blend": cfg.blend},
     }
 
 

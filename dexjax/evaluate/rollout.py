@@ -82,6 +82,9 @@ class Trace:
 
 
 BLENDS = ("none", "crossfade")
+DEFAULT_BLEND = "crossfade"
+"""The execution of the evaluation, the decoder's cover replay and deployment (EvalConfig.blend
+gives the measurements behind it)."""
 """How a plan's executed actions meet the previous plan's (``executed_actions``): "none" is
 Algorithm 1 (the paper); "crossfade" ramps from the previous plan's continuation to the new one."""
 
