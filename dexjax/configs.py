@@ -68,6 +68,16 @@ def load_json(cls: type[T], path: str | Path) -> T:
     return from_dict(cls, json.loads(Path(path).read_text()))
 
 
+def check_positive_ints(obj: Any, *names: str) -> None:
+    """Raise ValueError unless each field ``names`` of ``obj`` (a config dataclass) is an int
+    >= 1 (bool is not an int here). The message names the class, the field and the value:
+    ``"TrainConfig.steps must be a positive int, got 0"``."""
+    for name in names:
+        v = getattr(obj, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{type(obj).__name__}.{name} must be a positive int, got {v!r}")
+
+
 class UsageError(ValueError):
     """A bad command line (a flag's value, a missing or contradictory input): the CLI prints its
     message as one line and exits with code 2."""

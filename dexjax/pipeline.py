@@ -48,12 +48,13 @@ def scene_workspace(base: WorkspaceConfig) -> WorkspaceConfig:
     """``base`` enabled and centred on the scene's start palm pose (position and orientation);
     its ranges are kept. Task-agnostic: it uses the robot's scene, not the demos."""
     from dexjax.sim.task import EnvConfig, load_task_mjmodel, start_action, task_ids
+    from dexjax.spaces import WRIST_POS, WRIST_ROT6D
 
     env_cfg = EnvConfig()
     m = load_task_mjmodel(env_cfg)
     a = np.asarray(start_action(m, task_ids(m), env_cfg), float)
-    return dataclasses.replace(base, enabled=True, centre_pos=tuple(a[16:19]),
-                               centre_rot6d=tuple(a[19:25]))
+    return dataclasses.replace(base, enabled=True, centre_pos=tuple(a[WRIST_POS]),
+                               centre_rot6d=tuple(a[WRIST_ROT6D]))
 
 
 def _stage(log: Callable[[str], None], name: str):

@@ -147,7 +147,6 @@ def test_hand_frame_recovers_a_known_pose():
 def test_numpy_twins_agree_with_the_jax_functions_they_mirror():
     import jax.numpy as jnp
 
-    from dexjax.data.handframe import matrix_to_quat_np, quat_to_matrix_np
     from dexjax.retarget.mapping import hand_frame as retarget_hand_frame
     from dexjax.spaces import matrix_to_quat, quat_to_matrix
     from tests.conftest import REAL_SEQUENCE
@@ -156,10 +155,19 @@ def test_numpy_twins_agree_with_the_jax_functions_they_mirror():
     pts = np.load(REAL_SEQUENCE)[:40] + noise
     np.testing.assert_allclose(hand_frame(pts), np.asarray(retarget_hand_frame(jnp.asarray(pts))),
                                atol=1e-6)
+    # the rotation conversions: one definition, with xp=numpy (float64) and xp=jax.numpy
     rot = Rotation.random(200, random_state=1).as_matrix()
-    np.testing.assert_allclose(matrix_to_quat_np(rot), np.asarray(matrix_to_quat(jnp.asarray(rot))),
+    q = matrix_to_quat(rot, xp=np)
+    assert q.dtype == np.float64
+    np.testing.assert_allclose(q, np.asarray(matrix_to_quat(jnp.asarray(rot))), atol=1e-6)
+    np.testing.assert_allclose(quat_to_matrix(q, xp=np), np.asarray(quat_to_matrix(jnp.asarray(q))),
                                atol=1e-6)
-    q = matrix_to_quat_np(rot)
-    np.testing.assert_allclose(quat_to_matrix_np(q), np.asarray(quat_to_matrix(jnp.asarray(q))),
-                               atol=1e-6)
-    np.testing.assert_allclose(quat_to_matrix_np(q), rot, atol=1e-12)
+    np.testing.assert_allclose(quat_to_matrix(q, xp=np), rot, atol=1e-12)
+    ref = Rotation.from_matrix(rot).as_quat(scalar_first=True)  # scipy, an independent reference
+    np.testing.assert_allclose(q, ref * np.sign(ref[:, :1]), atol=1e-12)
+    # NaN in, NaN out (no error, no arbitrary rotation), for both array modules
+    bad = rot[:3].copy()
+    bad[1, 0, 0] = np.nan
+    for xp in (np, jnp):
+        out = np.asarray(matrix_to_quat(xp.asarray(bad), xp=xp))
+        assert np.all(np.isnan(out[1])) and np.all(np.isfinite(out[[0, 2]]))

@@ -7,7 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from dexjax.data import generator as G
 from dexjax.data.generator import GRASPS, GeneratorConfig, generate_motions
-from dexjax.data.handframe import hand_frame, quat_to_matrix_np, split_world_keypoints
+from dexjax.data.handframe import hand_frame, split_world_keypoints
+from dexjax.spaces import quat_to_matrix
 
 PARENTS = [0, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 0, 13, 14, 15, 0, 17, 18, 19]
 CFG = GeneratorConfig(num_sequences=24, seq_len=120)
@@ -55,7 +56,7 @@ def test_keypoints_are_in_the_hand_frame_and_world_pose_round_trips(generated):
     m = motions[0]
     np.testing.assert_allclose(hand_frame(m.keypoints), np.broadcast_to(np.eye(3), (120, 3, 3)),
                                atol=1e-6)
-    world = m.wrist_pos[:, None] + np.einsum("tij,tkj->tki", quat_to_matrix_np(m.wrist_quat),
+    world = m.wrist_pos[:, None] + np.einsum("tij,tkj->tki", quat_to_matrix(m.wrist_quat, xp=np),
                                              m.keypoints)
     local, pos, _ = split_world_keypoints(world)
     np.testing.assert_allclose(local, m.keypoints, atol=1e-7)

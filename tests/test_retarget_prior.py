@@ -8,13 +8,13 @@ import pytest
 
 from dexjax.data.containers import HandMotion, Trajectory
 from dexjax.data.generator import GeneratorConfig
-from dexjax.data.handframe import quat_to_matrix_np
 from dexjax.data.windows import load_prior, window_starts
 from dexjax.retarget import prior as P
+from dexjax.spaces import quat_to_matrix
 
 
 def _rot6d(q):
-    r = quat_to_matrix_np(q)
+    r = quat_to_matrix(q, xp=np)
     return np.concatenate([r[:, :, 0], r[:, :, 1]], axis=1)
 
 

@@ -9,10 +9,10 @@ import pytest
 from scripted_replay import rollout_mujoco
 
 from dexjax.hand.model import load_scene_mjmodel
-from dexjax.sim.cenv import CEnv, quat_to_rot6d_np, rot6d_to_quat_np
+from dexjax.sim.cenv import CEnv
 from dexjax.sim.scripted import ScriptedGraspConfig, scripted_grasp
 from dexjax.sim.task import EnvConfig
-from dexjax.spaces import rot6d_to_quat
+from dexjax.spaces import quat_to_rot6d, rot6d_to_matrix, rot6d_to_quat
 
 
 @pytest.fixture(scope="module")
@@ -20,16 +20,25 @@ def env():
     return CEnv(EnvConfig())
 
 
-def test_numpy_rotation_conversions_match_spaces():
+def test_numpy_rotation_conversions_match_jax_and_mujoco():
+    """The conversions CEnv uses (dexjax.spaces with xp=numpy) agree with the JAX ones MJX uses
+    and with MuJoCo's own mju_mat2Quat / mju_quat2Mat (an independent reference)."""
     rng = np.random.default_rng(0)
     for _ in range(20):
         r6 = rng.normal(size=6)
-        q = rot6d_to_quat_np(r6)
+        q = rot6d_to_quat(r6, xp=np)
         ref = np.asarray(rot6d_to_quat(jnp.asarray(r6)), float)
         assert abs(abs(q @ ref) - 1) < 1e-6
-        back = quat_to_rot6d_np(q)
-        np.testing.assert_allclose(rot6d_to_quat_np(back) * np.sign(q[0]), q * np.sign(q[0]),
-                                   atol=1e-9)
+        mj_q = np.zeros(4)
+        mujoco.mju_mat2Quat(mj_q, rot6d_to_matrix(r6, xp=np).reshape(-1))
+        assert abs(abs(q @ mj_q) - 1) < 1e-12
+        assert q[0] >= 0
+        back = quat_to_rot6d(q, xp=np)
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q)
+        np.testing.assert_allclose(back, np.concatenate([mat.reshape(3, 3)[:, 0],
+                                                         mat.reshape(3, 3)[:, 1]]), atol=1e-12)
+        np.testing.assert_allclose(rot6d_to_quat(back, xp=np), q, atol=1e-9)
 
 
 def test_reset_places_hand_and_cube(env):

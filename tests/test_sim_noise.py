@@ -10,7 +10,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from dexjax.sim import noise
-from dexjax.spaces import quat_to_matrix, rot6d_to_matrix
+from dexjax.spaces import (
+    axis_angle_to_matrix,
+    axis_angle_to_quat,
+    quat_mul,
+    quat_to_matrix,
+    rot6d_to_matrix,
+)
 
 
 def _clean(rng):
@@ -28,8 +34,8 @@ def test_rotvec_helpers_match_scipy():
     w[0] = 0.0
     w[1] = 1e-7
     ref = Rotation.from_rotvec(w)
-    np.testing.assert_allclose(noise.rotvec_to_matrix(np, w), ref.as_matrix(), atol=1e-12)
-    q = noise.rotvec_to_quat(np, w)
+    np.testing.assert_allclose(axis_angle_to_matrix(w, xp=np), ref.as_matrix(), atol=1e-12)
+    q = axis_angle_to_quat(w, xp=np)
     xyzw = ref.as_quat()
     ref_q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], 1)
     np.testing.assert_allclose(q * np.sign(q[:, :1] + 1e-30), ref_q * np.sign(ref_q[:, :1] + 1e-30),
@@ -37,7 +43,7 @@ def test_rotvec_helpers_match_scipy():
     p, r = Rotation.random(5, random_state=1), Rotation.random(5, random_state=2)
     pq, rq = (np.roll(x.as_quat(), 1, axis=1) for x in (p, r))
     prod = np.roll((p * r).as_quat(), 1, axis=1)
-    got = noise.quat_mul(np, pq, rq)
+    got = quat_mul(pq, rq, xp=np)
     np.testing.assert_allclose(np.abs(np.sum(got * prod, 1)), 1.0, atol=1e-12)
 
 

@@ -79,3 +79,44 @@ def test_split_make_action_round_trip_and_shape_error():
     np.testing.assert_allclose(r, rot, atol=1e-6)
     with pytest.raises(ValueError, match=r"expected \[\.\.\., 25\]"):
         spaces.split_action(jnp.zeros((4, 24)))
+
+
+def test_every_rotation_conversion_gives_the_same_with_numpy_and_jax(rotations):
+    """One definition for both array modules: xp=numpy (float64 in, float64 out) equals
+    xp=jax.numpy (x64) on the same inputs, and both match scipy where it has the conversion."""
+    rng = np.random.default_rng(3)
+    mats = rotations.as_matrix()
+    quat = np.roll(rotations.as_quat(), 1, axis=-1)
+    r6 = rng.normal(size=(1000, 6))  # not orthonormal: Gram-Schmidt in rot6d_to_matrix
+    rv = rng.normal(size=(1000, 3))
+    rv[:5] *= 1e-9
+    cases = [
+        (spaces.matrix_to_rot6d, (mats,)), (spaces.rot6d_to_matrix, (r6,)),
+        (spaces.quat_to_matrix, (quat,)), (spaces.matrix_to_quat, (mats,)),
+        (spaces.quat_to_rot6d, (quat,)), (spaces.rot6d_to_quat, (r6,)),
+        (spaces.axis_angle_to_matrix, (rv,)), (spaces.axis_angle_to_quat, (rv,)),
+        (spaces.quat_mul, (quat, quat[::-1])), (spaces.rotate_rot6d, (r6, mats)),
+    ]
+    with jax.enable_x64(True):
+        for fn, args in cases:
+            got_np = fn(*args, xp=np)
+            assert isinstance(got_np, np.ndarray) and got_np.dtype == np.float64, fn.__name__
+            got_jnp = np.asarray(fn(*map(jnp.asarray, args)))
+            np.testing.assert_allclose(got_np, got_jnp, atol=1e-12, err_msg=fn.__name__)
+    want = Rotation.from_rotvec(rv).as_quat(scalar_first=True)
+    got = spaces.axis_angle_to_quat(rv, xp=np)
+    np.testing.assert_allclose(got * np.sign(got[:, :1]), want * np.sign(want[:, :1]), atol=1e-12)
+    prod = spaces.quat_mul(quat, quat[::-1], xp=np)
+    want = (rotations * rotations[::-1]).as_quat(scalar_first=True)
+    np.testing.assert_allclose(np.abs(np.sum(prod * want, axis=-1)), 1.0, atol=1e-12)
+    turned = spaces.rotate_rot6d(spaces.matrix_to_rot6d(mats, xp=np), mats[::-1], xp=np)
+    np.testing.assert_allclose(turned, spaces.matrix_to_rot6d(mats[::-1] @ mats, xp=np),
+                               atol=1e-12)
+
+
+def test_matrix_to_quat_nan_in_nan_out():
+    rot = Rotation.random(3, random_state=4).as_matrix()
+    rot[1, 2, 1] = np.nan
+    for xp in (np, jnp):
+        q = np.asarray(spaces.matrix_to_quat(xp.asarray(rot), xp=xp))
+        assert np.all(np.isnan(q[1])) and np.all(np.isfinite(q[[0, 2]])), xp.__name__

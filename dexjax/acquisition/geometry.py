@@ -18,9 +18,9 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dexjax.configs import load_json
+from dexjax.spaces import OBJ_POS, OBJ_QUAT, matrix_to_quat, quat_to_matrix
 
 # --------------------------------------------------------------------------------------------
 # Pose helpers (numpy)
@@ -35,17 +35,16 @@ def pose_matrix(rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
 
 
 def pose7_to_matrix(pose: np.ndarray) -> np.ndarray:
-    """[7] position + quaternion (w, x, y, z) -> [4, 4]."""
+    """[7] position + quaternion (w, x, y, z) -> [4, 4] (the layout of dexjax.spaces' object
+    pose)."""
     pose = np.asarray(pose, float)
-    rot = Rotation.from_quat(pose[3:7], scalar_first=True).as_matrix()
-    return pose_matrix(rot, pose[:3])
+    return pose_matrix(quat_to_matrix(pose[OBJ_QUAT], xp=np), pose[OBJ_POS])
 
 
 def matrix_to_pose7(t: np.ndarray) -> np.ndarray:
     """[4, 4] -> [7] position + unit quaternion (w, x, y, z) with w >= 0."""
-    q = Rotation.from_matrix(t[:3, :3]).as_quat(scalar_first=True)
-    q = q if q[0] >= 0 else -q
-    return np.concatenate([t[:3, 3], q])
+    t = np.asarray(t, float)
+    return np.concatenate([t[:3, 3], matrix_to_quat(t[:3, :3], xp=np)])
 
 
 def invert_pose(t: np.ndarray) -> np.ndarray:

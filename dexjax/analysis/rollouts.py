@@ -132,6 +132,7 @@ def demo_rollouts(run: Run) -> list[Rollout]:
     from the first object pose, the first action as start, and the dataset's task config."""
     from dexjax.data.containers import Demo, load
     from dexjax.sim.demos import read_index
+    from dexjax.spaces import OBJ_POS
 
     index = read_index(run.path)
     env_cfg = _env_config(index.get("task"))
@@ -142,7 +143,7 @@ def demo_rollouts(run: Run) -> list[Rollout]:
         meta = {S.SUCCESS: bool(r.get("success", r.get("passed", False))),
                 "passed": bool(r.get("passed", False))}
         out.append(Rollout(f"demo {r.get('name', Path(r['file']).stem)}", actions=actions,
-                           cube_pos=np.asarray(demo.object_pose[0, :3], float),
+                           cube_pos=np.asarray(demo.object_pose[0, OBJ_POS], float),
                            start=actions[0], fps=float(demo.fps), meta=meta, env_cfg=env_cfg))
     return out
 

@@ -48,17 +48,18 @@ def _build(args) -> int:
 
 
 def _demo_joints(directory: str):
-    """[T, 16] hand joint angles (rad): actions[:, :16] of the passed demos in ``directory``,
+    """[T, 16] hand joint angles (rad): actions[:, HAND] of the passed demos in ``directory``,
     concatenated. ValueError naming the folder when none passed validation."""
     import numpy as np
 
     from dexjax.sim.demos import load_demos
+    from dexjax.spaces import HAND
 
     demos, _ = load_demos(directory)
     if not demos:
         raise ValueError(f"{directory}: no demo passed validation; nothing to measure the "
                          "coverage of (see `dexjax demos show`)")
-    return np.concatenate([np.asarray(d.actions)[:, :16] for d in demos]).astype(np.float32)
+    return np.concatenate([np.asarray(d.actions)[:, HAND] for d in demos]).astype(np.float32)
 
 
 def _show(args) -> int:

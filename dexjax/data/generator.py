@@ -26,7 +26,7 @@ import dataclasses
 import numpy as np
 
 from dexjax.data.containers import HandMotion
-from dexjax.data.handframe import matrix_to_quat_np
+from dexjax.spaces import axis_angle_to_matrix, matrix_to_quat
 
 FPS = 30.0
 GRASPS: tuple[str, ...] = ("open", "power", "pinch", "tripod", "lateral", "hook", "spread",
@@ -164,16 +164,6 @@ def _rot_z(a):
                      np.stack([z, z, o], -1)], -2)
 
 
-def _rodrigues(v):
-    th = np.linalg.norm(v, axis=-1)[..., None, None]
-    k = v / np.maximum(th[..., 0], 1e-12)
-    x, y, z = k[..., 0], k[..., 1], k[..., 2]
-    zz = np.zeros_like(x)
-    kx = np.stack([np.stack([zz, -z, y], -1), np.stack([z, zz, -x], -1),
-                   np.stack([-y, x, zz], -1)], -2)
-    return np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
-
-
 def finger_rest_frames() -> np.ndarray:
     """[5, 3, 3] rest orientation of each finger's base (columns: flexion axis x, bone y, z).
 
@@ -262,9 +252,10 @@ def _generate_block(cfg: GeneratorConfig, rng: np.random.Generator, s: int, t: n
     rv_dir /= np.linalg.norm(rv_dir, axis=-1, keepdims=True)
     rv_keys = rv_dir * rng.uniform(0, np.deg2rad(cfg.wrist_rot_deg), size=(s, pw, 1))
     wpos = interpolate_keys(wtimes, wpos_keys, t)
-    wrot = _rodrigues(base_rv)[:, None] @ _rodrigues(interpolate_keys(wtimes, rv_keys, t))
+    wrot = (axis_angle_to_matrix(base_rv, xp=np)[:, None]
+            @ axis_angle_to_matrix(interpolate_keys(wtimes, rv_keys, t), xp=np))
     meta = [{"grasps": visited[i], "hand_scale": float(scale[i, 0, 0])} for i in range(s)]
-    return kp, wpos, matrix_to_quat_np(wrot), angles, meta
+    return kp, wpos, matrix_to_quat(wrot, xp=np), angles, meta
 
 
 def generate_motions(cfg: GeneratorConfig = GeneratorConfig(), seed: int = 0,

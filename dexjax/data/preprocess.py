@@ -29,7 +29,7 @@ from dexjax.data.resample import (
     resample_actions,
     resample_pose7,
 )
-from dexjax.spaces import ACTION_DIM, HAND, OBJECT_POSE_DIM, WRIST_POS
+from dexjax.spaces import ACTION_DIM, HAND, OBJ_POS, OBJ_QUAT, OBJECT_POSE_DIM, WRIST_POS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,8 +64,8 @@ def check_finite_frames(name: str, field: str, x: np.ndarray) -> None:
 def filter_pose7(pose: np.ndarray, window: int) -> np.ndarray:
     """Object poses [T, 7] (position m, quaternion w x y z) low-passed: positions by the moving
     average, quaternions sign-aligned, averaged, normalised."""
-    pos = moving_average(pose[:, :3], window, edge="shrink")
-    q = moving_average(align_quat_signs(pose[:, 3:7]), window, edge="shrink")
+    pos = moving_average(pose[:, OBJ_POS], window, edge="shrink")
+    q = moving_average(align_quat_signs(pose[:, OBJ_QUAT]), window, edge="shrink")
     return np.concatenate([pos, q / np.linalg.norm(q, axis=1, keepdims=True)], axis=1)
 
 
@@ -104,8 +104,8 @@ def preprocess(trajectories: Sequence[Trajectory], object_poses: Sequence[np.nda
     out_o = []
     for s in al.aligned:
         obj = s[:, ACTION_DIM:ACTION_DIM + OBJECT_POSE_DIM]
-        q = obj[:, 3:7]  # signs aligned in filter_pose7, so interpolating them is meaningful
-        out_o.append(np.concatenate([obj[:, :3], q / np.linalg.norm(q, axis=1, keepdims=True)],
+        q = obj[:, OBJ_QUAT]  # signs aligned in filter_pose7, so interpolating them is meaningful
+        out_o.append(np.concatenate([obj[:, OBJ_POS], q / np.linalg.norm(q, axis=1, keepdims=True)],
                                     1))
     return out_a, out_o, acts, al
 

@@ -17,7 +17,14 @@ import dataclasses
 import numpy as np
 
 from dexjax.data.containers import HandMotion
-from dexjax.spaces import ACTION_DIM, OBJ_POS, OBJ_QUAT, WRIST_ROT6D
+from dexjax.spaces import (
+    ACTION_DIM,
+    OBJ_POS,
+    OBJ_QUAT,
+    WRIST_ROT6D,
+    matrix_to_rot6d,
+    rot6d_to_matrix,
+)
 
 
 def _check_rates(fps_in: float, fps_out: float) -> None:
@@ -99,19 +106,11 @@ def resample_quat(q: np.ndarray, fps_in: float, fps_out: float) -> np.ndarray:
     return np.where((w == 0.0)[:, None], q[i0] / np.linalg.norm(q[i0], axis=-1, keepdims=True), out)
 
 
-def orthonormalize_rot6d(r6: np.ndarray) -> np.ndarray:
-    """Gram-Schmidt of rot6d vectors [..., 6]: the nearest valid [R[:, 0], R[:, 1]] pair."""
-    a1, a2 = r6[..., 0:3], r6[..., 3:6]
-    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
-    a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
-    b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
-    return np.concatenate([b1, b2], axis=-1)
-
-
 def orthonormalize_actions(actions: np.ndarray) -> np.ndarray:
-    """actions [T, 25] with their rot6d part (dexjax.spaces.WRIST_ROT6D) re-orthonormalised."""
+    """actions [T, 25] with their rot6d part (dexjax.spaces.WRIST_ROT6D) re-orthonormalised: the
+    nearest valid [R[:, 0], R[:, 1]] pair, by rot6d_to_matrix's Gram-Schmidt."""
     out = np.array(actions, dtype=np.float64)
-    out[..., WRIST_ROT6D] = orthonormalize_rot6d(out[..., WRIST_ROT6D])
+    out[..., WRIST_ROT6D] = matrix_to_rot6d(rot6d_to_matrix(out[..., WRIST_ROT6D], xp=np), xp=np)
     return out
 
 

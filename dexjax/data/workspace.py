@@ -50,18 +50,14 @@ class WorkspaceConfig:
                              "0..180")
 
 
-def _rotation(axis_angle: np.ndarray) -> np.ndarray:
-    return np.asarray(spaces.axis_angle_to_matrix(np.asarray(axis_angle, np.float32)), np.float64)
-
-
 def sample_anchor(cfg: WorkspaceConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """One anchor: (position [3] m, rotation [3, 3]) in the workspace."""
     pos = np.asarray(cfg.centre_pos) + rng.uniform(-1, 1, 3) * np.asarray(cfg.half_range_m)
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     angle = np.deg2rad(cfg.max_angle_deg) * rng.uniform()
-    centre = np.asarray(spaces.rot6d_to_matrix(np.asarray(cfg.centre_rot6d, np.float64)))
-    return pos, _rotation(axis * angle) @ centre
+    centre = spaces.rot6d_to_matrix(np.asarray(cfg.centre_rot6d, np.float64), xp=np)
+    return pos, spaces.axis_angle_to_matrix(axis * angle, xp=np) @ centre
 
 
 def move_to_anchor(actions: np.ndarray, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -70,11 +66,11 @@ def move_to_anchor(actions: np.ndarray, pos: np.ndarray, rot: np.ndarray) -> np.
     unchanged."""
     spaces.check_action_shape(actions, "actions")
     a = np.asarray(actions, np.float64)
-    r_t = np.asarray(spaces.rot6d_to_matrix(a[:, spaces.WRIST_ROT6D]))
+    r_t = spaces.rot6d_to_matrix(a[:, spaces.WRIST_ROT6D], xp=np)
     m = rot @ r_t[0].T
     out = a.copy()
     out[:, spaces.WRIST_POS] = pos + (a[:, spaces.WRIST_POS] - a[0, spaces.WRIST_POS]) @ m.T
-    out[:, spaces.WRIST_ROT6D] = np.asarray(spaces.matrix_to_rot6d(m[None] @ r_t))
+    out[:, spaces.WRIST_ROT6D] = spaces.matrix_to_rot6d(m[None] @ r_t, xp=np)
     return out.astype(actions.dtype)
 
 

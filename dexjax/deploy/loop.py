@@ -114,7 +114,7 @@ class SimRobot:
 
     def command(self, hand_q: np.ndarray, arm_q: np.ndarray) -> None:
         t = np.asarray(self._fk(jnp.asarray(arm_q, jnp.float32)))
-        action = np.concatenate([hand_q, t[:3, 3], np.asarray(spaces.matrix_to_rot6d(t[:3, :3]))])
+        action = spaces.make_action(np.asarray(hand_q, float), t[:3, 3], t[:3, :3], xp=np)
         self.commands.append((np.asarray(hand_q), np.asarray(arm_q)))
         self.env.step(action)
 

@@ -20,13 +20,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from dexjax import schema as S
+from dexjax.configs import check_positive_ints
 from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import check_blend, command_steps, rollout, rollout_python
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
 from dexjax.progress import progress
 from dexjax.results import atomic_open, atomic_write_text
-from dexjax.spaces import chunk_to_world, object_features
+from dexjax.spaces import OBJ_POS, chunk_to_world, object_features
 
 BACKENDS = ("mjx", "c")
 
@@ -72,10 +73,7 @@ class EvalConfig:
         check_blend(self.blend, "EvalConfig.blend")
         if self.backend not in BACKENDS:
             raise ValueError(f"EvalConfig.backend is {self.backend!r}; expected one of {BACKENDS}")
-        for name in ("episodes", "batch"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"EvalConfig.{name} must be a positive int, got {v!r}")
+        check_positive_ints(self, "episodes", "batch")
         if not isinstance(self.num_steps, int) or self.num_steps < 0:
             raise ValueError(f"EvalConfig.num_steps must be an int >= 0, got {self.num_steps!r}")
         if not (np.isfinite(self.noise) and self.noise >= 0):
@@ -232,7 +230,7 @@ def evaluate_c(
                    disable=None if progress_desc else True)
     for i in range(eval_cfg.episodes):
         env.reset(c_seed(eval_cfg.seed, i))
-        cube_start = np.asarray(env.measure()[1][:3])
+        cube_start = np.asarray(env.measure()[1][OBJ_POS])
         start = np.asarray(env.measure()[0])
         trace = rollout_python(policy.cfg.policy, plan, env, steps, real_robot=eval_cfg.real_robot,
                                blend=eval_cfg.blend)

@@ -35,10 +35,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from dexjax.configs import check_positive_ints
 from dexjax.evaluate.rollout import rollout_python_batch
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import decode_fn, encode_fn
 from dexjax.spaces import (
+    HAND,
+    OBJ_POS,
     OFFSET_DIM,
     Tolerances,
     chunk_in_frame,
@@ -77,10 +80,7 @@ class CoverConfig:
     batch: int = 8192
 
     def __post_init__(self):
-        for name in ("steps", "batch"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"CoverConfig.{name} is {v!r}; expected a positive int")
+        check_positive_ints(self, "steps", "batch")
         if not self.lr > 0:
             raise ValueError(f"CoverConfig.lr is {self.lr!r}; expected > 0")
 
@@ -203,7 +203,8 @@ def replay_decoded(vae, cfg: CoverConfig, envs: Sequence, demos: Sequence) -> li
     pc = cfg.policy
     steps = max(d.num_frames for d in demos)
     for env, d in zip(envs, demos):
-        env.reset(0, cube_pos=np.asarray(d.object_pose[0, :3]), start=np.asarray(d.actions[0]))
+        env.reset(0, cube_pos=np.asarray(d.object_pose[0, OBJ_POS]),
+                  start=np.asarray(d.actions[0]))
     plan_index = iter(range(10**9))
 
     def plan(buffers, _object_poses, _pads):
@@ -287,7 +288,7 @@ def cover_report(prior, vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverC
     from dexjax.data.windows import load_prior
 
     prior = load_prior(prior) if not hasattr(prior, "frames") else prior
-    joints = np.concatenate([np.asarray(d.actions)[:, :16] for d in demos])
+    joints = np.concatenate([np.asarray(d.actions)[:, HAND] for d in demos])
     return vae_cover(vae, demos, env_cfg, cfg, coverage=coverage_report(prior, joints))
 
 

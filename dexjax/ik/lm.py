@@ -53,6 +53,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from dexjax.configs import check_positive_ints
+
 ResidualFn = Callable[..., jnp.ndarray]
 """``r(x: [N], *args) -> [M]``: the residual of one problem."""
 
@@ -81,8 +83,7 @@ class LMConfig:
     ftol: float = 0.0
 
     def __post_init__(self):
-        if not (isinstance(self.max_iters, int) and self.max_iters >= 1):
-            raise ValueError(f"LMConfig.max_iters is {self.max_iters!r}; expected an int >= 1")
+        check_positive_ints(self, "max_iters")
         for name in ("tau", "cost_tol", "gtol", "xtol", "ftol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0 and not math.isnan(v)):

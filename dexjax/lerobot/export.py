@@ -36,7 +36,7 @@ from dexjax.results import atomic_open, atomic_write_text
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demos import load_demos, task_config
 from dexjax.sim.task import EnvConfig
-from dexjax.spaces import ACTION_DIM, OBJECT_POSE_DIM
+from dexjax.spaces import ACTION_DIM, OBJ_POS, OBJECT_POSE_DIM
 
 # ---------------------------------------------------------------------------- episodes to export
 
@@ -59,7 +59,7 @@ def demo_episodes(demos_dir: str | Path) -> tuple[list[Episode], float, Any]:
         actions = np.asarray(d.actions, float)
         out.append(Episode(actions, np.asarray(d.robot_state, float),
                            np.asarray(d.object_pose, float), meta,
-                           (np.asarray(d.object_pose[0, :3], float), actions[0], 0)))
+                           (np.asarray(d.object_pose[0, OBJ_POS], float), actions[0], 0)))
     return out, float(index["fps"]), task_config(index)
 
 

@@ -18,6 +18,7 @@ from dexjax.data.preprocess import preprocess as run_preprocess
 from dexjax.lerobot.layout import CODEBASE_VERSION, INFO_PATH, VECTORS, Episode, require_pyarrow
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demos import DemosConfig, check_demo, write_dataset
+from dexjax.spaces import OBJ_POS
 
 # ------------------------------------------------------------------------------------- reading
 
@@ -87,7 +88,7 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
         o = vec["observation.object_pose"][rows].astype(float)
         a = vec["action"][rows].astype(float)
         episodes.append(Episode(a, vec["observation.state"][rows].astype(float), o, meta,
-                                (o[0, :3], a[0], 0)))
+                                (o[0, OBJ_POS], a[0], 0)))
     return episodes, float(info["fps"]), info
 
 
@@ -114,9 +115,9 @@ def _validate(env, actions: np.ndarray, object_pose: np.ndarray, tol: float) -> 
     action with the cube at its recorded start; passed when the physics stays finite, the cube
     is lifted and its final position is within ``tol`` m of the recorded final position.
     Returns the record fields and ``robot_state`` [T, 25] measured in the replay."""
-    robot, _, met = env.replay(actions, cube_pos=object_pose[0, :3], start=actions[0])
-    final = env.measure()[1][:3]
-    err = float(np.linalg.norm(final - object_pose[-1, :3]))
+    robot, _, met = env.replay(actions, cube_pos=object_pose[0, OBJ_POS], start=actions[0])
+    final = env.measure()[1][OBJ_POS]
+    err = float(np.linalg.norm(final - object_pose[-1, OBJ_POS]))
     reasons = []
     if met["nan"]:
         reasons.append("NaN in the physics")
@@ -191,7 +192,7 @@ def import_lerobot(root: str | Path, out_dir: str | Path, preprocess: bool = Fal
     if not ok:
         raise ValueError(f"{root}: no episode passed validation; see the reasons: "
                          + "; ".join(f"{r['name']}: {r['reason']}" for r in records))
-    goal = np.mean([objs[i][-1, :3] for i in ok], axis=0)
+    goal = np.mean([objs[i][-1, OBJ_POS] for i in ok], axis=0)
     start = mean_start_action(np.stack([acts[i][0] for i in ok]))
     files: dict[str, Any] = dict(raw)
     for i, r in enumerate(records):

@@ -39,6 +39,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from dexjax.configs import check_positive_ints
 from dexjax.spaces import (
     ACTION_DIM,
     OBJECT_FEATURE_DIM,
@@ -123,23 +124,10 @@ class PolicyConfig:
                              f"of {STATE_SOURCES}")
         if self.head not in HEADS:
             raise ValueError(f"PolicyConfig.head is {self.head!r}; expected one of {HEADS}")
-        for name in (
-            "past_len",
-            "chunk_len",
-            "execute",
-            "latent_dim",
-            "d_model",
-            "heads",
-            "enc_layers",
-            "dec_layers",
-            "ff",
-            "style_dim",
-            "action_dim",
-            "object_dim",
-        ):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"PolicyConfig.{name} must be a positive int, got {v!r}")
+        check_positive_ints(
+            self, "past_len", "chunk_len", "execute", "latent_dim", "d_model", "heads",
+            "enc_layers", "dec_layers", "ff", "style_dim", "action_dim", "object_dim",
+        )
         if not isinstance(self.shift, int) or isinstance(self.shift, bool) or self.shift < 0:
             raise ValueError(f"PolicyConfig.shift (n) must be an int >= 0, got {self.shift!r}")
         if self.shift > self.past_len:

@@ -27,6 +27,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from dexjax.configs import check_positive_ints
 from dexjax.spaces import ACTION_DIM, check_chunk_frame
 
 
@@ -63,10 +64,7 @@ class VAEConfig:
 
     def __post_init__(self):
         check_chunk_frame(self.chunk_frame, "VAEConfig.chunk_frame")
-        for name in ("latent_dim", "chunk_len", "hidden", "action_dim"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"VAEConfig.{name} must be a positive int, got {v!r}")
+        check_positive_ints(self, "latent_dim", "chunk_len", "hidden", "action_dim")
         if not isinstance(self.mlp, tuple) or any(
             not isinstance(m, int) or isinstance(m, bool) or m < 1 for m in self.mlp
         ):

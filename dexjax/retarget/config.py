@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from dexjax.configs import check_positive_ints
 from dexjax.ik import LMConfig
 
 _DEFAULT_LM = LMConfig(max_iters=30, tau=1e-3, cost_tol=2e-12, gtol=1e-9, xtol=1e-6, ftol=1e-4)
@@ -78,10 +79,7 @@ class RetargetConfig:
     def __post_init__(self):
         if not isinstance(self.lm, LMConfig):
             raise ValueError(f"RetargetConfig.lm is {type(self.lm).__name__}; expected LMConfig")
-        for name in ("num_starts", "first_frame_iters", "length_bucket"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"RetargetConfig.{name} is {v!r}; expected an int >= 1")
+        check_positive_ints(self, "num_starts", "first_frame_iters", "length_bucket")
         if self.calibration not in ("sequence", "first_frame"):
             raise ValueError(
                 f"RetargetConfig.calibration is {self.calibration!r}; expected "

@@ -28,28 +28,9 @@ from dexjax.sim.task import (
     start_action,
     task_ids,
 )
+from dexjax.spaces import HAND, OBJ_QUAT, WRIST_POS, WRIST_ROT6D, quat_to_rot6d, rot6d_to_quat
 
-__all__ = ["CEnv", "quat_to_rot6d_np", "rot6d_to_quat_np"]
-
-
-def rot6d_to_quat_np(rot6d: np.ndarray) -> np.ndarray:
-    """rot6d [6] -> unit quaternion [4] (w, x, y, z): Gram-Schmidt, then MuJoCo's mju_mat2Quat."""
-    a1, a2 = rot6d[0:3], rot6d[3:6]
-    b1 = a1 / np.linalg.norm(a1)
-    b2 = a2 - b1 * (b1 @ a2)
-    b2 = b2 / np.linalg.norm(b2)
-    mat = np.stack([b1, b2, np.cross(b1, b2)], axis=1)
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, mat.reshape(-1))
-    return q
-
-
-def quat_to_rot6d_np(quat: np.ndarray) -> np.ndarray:
-    """Quaternion [4] (w, x, y, z) -> rot6d [6] (first two columns of the rotation matrix)."""
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quat, float) / np.linalg.norm(quat))
-    mat = mat.reshape(3, 3)
-    return np.concatenate([mat[:, 0], mat[:, 1]])
+__all__ = ["CEnv"]
 
 
 class CEnv:
@@ -90,9 +71,9 @@ class CEnv:
 
     def _apply_action(self, action: np.ndarray) -> None:
         d, ids = self.data, self.ids
-        d.ctrl[self._hand_act] = action[0:16]
-        d.mocap_pos[ids.mocap] = action[16:19]
-        d.mocap_quat[ids.mocap] = rot6d_to_quat_np(action[19:25])
+        d.ctrl[self._hand_act] = action[HAND]
+        d.mocap_pos[ids.mocap] = action[WRIST_POS]
+        d.mocap_quat[ids.mocap] = rot6d_to_quat(action[WRIST_ROT6D], xp=np)
 
     def reset(self, seed: int, cube_pos: np.ndarray | None = None,
               start: np.ndarray | None = None) -> None:
@@ -114,16 +95,16 @@ class CEnv:
             raise ValueError(f"start action has shape {action.shape} or non-finite values; "
                              "expected a finite [25]")
         mujoco.mj_resetData(m, d)
-        d.qpos[self._hand_qadr] = action[0:16]
+        d.qpos[self._hand_qadr] = action[HAND]
         for dip, pip, eq in ids.dip:
             if eq >= 0:
                 c = m.eq_data[eq, :5]
                 p = d.qpos[pip]
                 d.qpos[dip] = c[0] + c[1] * p + c[2] * p**2 + c[3] * p**3 + c[4] * p**4
-        d.qpos[ids.palm_qadr:ids.palm_qadr + 3] = action[16:19]
-        d.qpos[ids.palm_qadr + 3:ids.palm_qadr + 7] = rot6d_to_quat_np(action[19:25])
+        d.qpos[ids.palm_qadr:ids.palm_qadr + 3] = action[WRIST_POS]
+        d.qpos[ids.palm_qadr + 3:ids.palm_qadr + 7] = rot6d_to_quat(action[WRIST_ROT6D], xp=np)
         d.qpos[ids.cube_qadr:ids.cube_qadr + 3] = cube_pos
-        d.qpos[ids.cube_qadr + 3:ids.cube_qadr + 7] = self.cube_rest[3:7]
+        d.qpos[ids.cube_qadr + 3:ids.cube_qadr + 7] = self.cube_rest[OBJ_QUAT]
         self._apply_action(action)
         mujoco.mj_forward(m, d)
         self.goal = (np.asarray(self.cfg.goal_pos, float) if self.cfg.goal_pos is not None
@@ -155,7 +136,7 @@ class CEnv:
         """Clean measurements: (robot_state [25], object_pose [7]), see dexjax.sim.task."""
         q, ids = self.data.qpos, self.ids
         palm = q[ids.palm_qadr:ids.palm_qadr + 7]
-        robot = np.concatenate([q[self._hand_qadr], palm[:3], quat_to_rot6d_np(palm[3:])])
+        robot = np.concatenate([q[self._hand_qadr], palm[:3], quat_to_rot6d(palm[3:], xp=np)])
         return robot, q[ids.cube_qadr:ids.cube_qadr + 7].copy()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:

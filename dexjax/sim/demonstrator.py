@@ -41,11 +41,19 @@ import numpy as np
 
 from dexjax.data import generator
 from dexjax.data.containers import HandMotion
-from dexjax.data.handframe import hand_frame, matrix_to_quat_np, quat_to_matrix_np
+from dexjax.data.handframe import hand_frame
 from dexjax.data.resample import resample_actions, resample_pose7
-from dexjax.sim import noise
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.task import EnvConfig
+from dexjax.spaces import (
+    OBJ_POS,
+    OBJ_QUAT,
+    axis_angle_to_matrix,
+    axis_angle_to_quat,
+    matrix_to_quat,
+    quat_mul,
+    quat_to_matrix,
+)
 
 PHASES: tuple[str, ...] = ("settle", "reach", "insert", "close", "lift", "hold", "carry", "lower",
                            "release", "withdraw", "retreat")
@@ -164,10 +172,6 @@ def _tremor(rng: np.random.Generator, t: np.ndarray, shape: tuple, rms: float, h
     return x * (rms / math.sqrt(2.0))  # the sum of 4 unit sinusoids has RMS sqrt(2)
 
 
-def _rotvec_matrix(rv: np.ndarray) -> np.ndarray:
-    return noise.rotvec_to_matrix(np, np.asarray(rv, float))
-
-
 @dataclasses.dataclass(frozen=True)
 class Plan:
     """A demo's human motion at the output rate.
@@ -272,10 +276,11 @@ def make_plan(cfg: DemonstratorConfig, rng: np.random.Generator, env: CEnv) -> P
     seg = np.minimum(np.searchsorted(times, t, side="right") - 1, len(phase_at) - 1)
     phase = np.asarray(phase_at)[np.maximum(seg, 0)]
 
-    tilt = _rotvec_matrix(np.deg2rad(cfg.tilt_deg) * rng.uniform(-1, 1, 3))
-    base_rot = tilt @ quat_to_matrix_np(np.asarray(PALM_UP_QUAT, float))
+    tilt = axis_angle_to_matrix(np.deg2rad(cfg.tilt_deg) * rng.uniform(-1, 1, 3), xp=np)
+    base_rot = tilt @ quat_to_matrix(np.asarray(PALM_UP_QUAT, float), xp=np)
     palm_pos = palm_pos + _tremor(rng, t, (3,), cfg.tremor_pos, cfg.tremor_hz)
-    palm_rot = _rotvec_matrix(_tremor(rng, t, (3,), cfg.tremor_rot, cfg.tremor_hz)) @ base_rot
+    palm_rot = axis_angle_to_matrix(_tremor(rng, t, (3,), cfg.tremor_rot, cfg.tremor_hz),
+                                    xp=np) @ base_rot
     angles = angles + _tremor(rng, t, (5, 4), cfg.tremor_joint, cfg.tremor_hz)
 
     scale = rng.uniform(*cfg.hand_scale)
@@ -314,8 +319,8 @@ def demonstrate(cfg: DemonstratorConfig, seed: int, robot_frame: np.ndarray) -> 
     kp[:, 0] = 0.0  # the wrist keypoint is the hand frame's origin
     n = len(kp)
     wrist_pos = plan.palm_pos + rng.normal(0, cfg.tag_pos_sigma, (n, 3))
-    jitter = _rotvec_matrix(rng.normal(0, cfg.tag_rot_sigma, (n, 3)))
-    wrist_quat = matrix_to_quat_np(jitter @ plan.palm_rot @ np.asarray(robot_frame, float))
+    jitter = axis_angle_to_matrix(rng.normal(0, cfg.tag_rot_sigma, (n, 3)), xp=np)
+    wrist_quat = matrix_to_quat(jitter @ plan.palm_rot @ np.asarray(robot_frame, float), xp=np)
     meta = {
         "name": f"demo_{seed:03d}", "seed": int(seed), "source": "dexjax.sim.demonstrator",
         "cube_start": plan.cube_pos.tolist(), "place_target": plan.place_pos.tolist(),
@@ -346,9 +351,9 @@ def record_object_track(motion: HandMotion, actions: np.ndarray, cfg: Demonstrat
     obj = resample_pose7(track, rate, motion.fps)
     n = motion.num_frames
     obj = np.concatenate([obj, np.repeat(obj[-1:], max(n - len(obj), 0), axis=0)])[:n]
-    opos = obj[:, :3] + rng.normal(0, cfg.tag_pos_sigma, (n, 3))
-    oq = noise.quat_mul(np, noise.rotvec_to_quat(np, rng.normal(0, cfg.tag_rot_sigma, (n, 3))),
-                        obj[:, 3:7])
+    opos = obj[:, OBJ_POS] + rng.normal(0, cfg.tag_pos_sigma, (n, 3))
+    oq = quat_mul(axis_angle_to_quat(rng.normal(0, cfg.tag_rot_sigma, (n, 3)), xp=np),
+                  obj[:, OBJ_QUAT], xp=np)
     place = np.asarray(motion.meta["place_target"], float)
     meta = {**motion.meta, "sim_lifted": bool(metrics["lifted"]), "sim_nan": bool(metrics["nan"]),
             "sim_final_pos": track[-1, :3].tolist(),

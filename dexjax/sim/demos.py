@@ -36,7 +36,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from dexjax.configs import from_dict, to_dict
+from dexjax.configs import check_positive_ints, from_dict, to_dict
 from dexjax.data.containers import Demo, HandMotion, Trajectory, load, save
 from dexjax.data.preprocess import (
     PreprocessConfig,
@@ -56,7 +56,7 @@ from dexjax.sim.demonstrator import (
     robot_hand_frame,
 )
 from dexjax.sim.task import EnvConfig
-from dexjax.spaces import NUM_HAND_JOINTS
+from dexjax.spaces import NUM_HAND_JOINTS, OBJ_POS
 
 INDEX = "index.json"
 
@@ -95,8 +95,7 @@ class DemosConfig:
         return PreprocessConfig(self.fps, self.filter_window, self.dtw_band)
 
     def __post_init__(self):
-        if not (isinstance(self.num, int) and self.num >= 1):
-            raise ValueError(f"DemosConfig.num is {self.num!r}; expected an int >= 1")
+        check_positive_ints(self, "num")
         if not (isinstance(self.filter_window, int) and self.filter_window >= 1
                 and self.filter_window % 2 == 1):
             raise ValueError(f"DemosConfig.filter_window is {self.filter_window!r}; expected an "
@@ -200,9 +199,9 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, retarget: Retarget, log=pr
     records, replays = [], []
     bar = progress(len(names), "demos: validation replays", unit="demos")
     for i, name in enumerate(names):
-        robot, _, met = env.replay(acts[i], cube_pos=objs[i][0, :3], start=acts[i][0])
-        final = env.measure()[1][:3]
-        err = float(np.linalg.norm(final - objs[i][-1, :3]))
+        robot, _, met = env.replay(acts[i], cube_pos=objs[i][0, OBJ_POS], start=acts[i][0])
+        final = env.measure()[1][OBJ_POS]
+        err = float(np.linalg.norm(final - objs[i][-1, OBJ_POS]))
         reasons = []
         if met["nan"]:
             reasons.append("NaN in the physics")
@@ -230,7 +229,7 @@ def make_demos(cfg: DemosConfig, out_dir: str | Path, retarget: Retarget, log=pr
         raise RuntimeError("no demo passed validation; see the reasons: "
                            + "; ".join(f"{r['name']}: {r['reason']}" for r in records))
     ok = [i for i, r in enumerate(records) if r["passed"]]
-    goal = np.mean([objs[i][-1, :3] for i in ok], axis=0)
+    goal = np.mean([objs[i][-1, OBJ_POS] for i in ok], axis=0)
     start = mean_start_action(np.stack([acts[i][0] for i in ok]))
     thr = dcfg.env.success_threshold
     files: dict[str, HandMotion | Trajectory | Demo] = {}

@@ -31,7 +31,16 @@ from dexjax.sim.task import (
     start_action,
     task_ids,
 )
-from dexjax.spaces import check_action_shape, quat_to_rot6d, rot6d_to_quat
+from dexjax.spaces import (
+    HAND,
+    OBJ_POS,
+    OBJ_QUAT,
+    WRIST_POS,
+    WRIST_ROT6D,
+    check_action_shape,
+    quat_to_rot6d,
+    rot6d_to_quat,
+)
 
 __all__ = [
     "EnvConfig",
@@ -88,9 +97,9 @@ def make_mjx_model(cfg: EnvConfig, mj_model: mujoco.MjModel | None = None) -> mj
 
 def _apply_action(ids: TaskIds, d: mjx.Data, action: jax.Array) -> mjx.Data:
     """Hand joint targets -> ctrl; wrist pose -> mocap (the weld makes the palm follow)."""
-    ctrl = d.ctrl.at[jnp.asarray(ids.hand_act)].set(action[0:16])
-    mpos = d.mocap_pos.at[ids.mocap].set(action[16:19])
-    mquat = d.mocap_quat.at[ids.mocap].set(rot6d_to_quat(action[19:25]))
+    ctrl = d.ctrl.at[jnp.asarray(ids.hand_act)].set(action[HAND])
+    mpos = d.mocap_pos.at[ids.mocap].set(action[WRIST_POS])
+    mquat = d.mocap_quat.at[ids.mocap].set(rot6d_to_quat(action[WRIST_ROT6D]))
     return d.replace(ctrl=ctrl, mocap_pos=mpos, mocap_quat=mquat)
 
 
@@ -98,14 +107,14 @@ def _set_pose(m: mjx.Model, ids: TaskIds, qpos: jax.Array, action: jax.Array,
               cube_pose: jax.Array) -> jax.Array:
     """qpos [nq] with the hand at the action's joints (DIPs coupled), the palm at its wrist pose
     and the cube at cube_pose [7]."""
-    qpos = qpos.at[jnp.asarray(ids.hand_qadr)].set(action[0:16])
+    qpos = qpos.at[jnp.asarray(ids.hand_qadr)].set(action[HAND])
     for dip, pip, eq in ids.dip:
         if eq >= 0:  # joint equality: dip = c0 + c1 pip + c2 pip^2 + ...
             c = m.eq_data[eq, :5]
             p = qpos[pip]
             qpos = qpos.at[dip].set(c[0] + c[1] * p + c[2] * p**2 + c[3] * p**3 + c[4] * p**4)
-    qpos = qpos.at[ids.palm_qadr:ids.palm_qadr + 3].set(action[16:19])
-    qpos = qpos.at[ids.palm_qadr + 3:ids.palm_qadr + 7].set(rot6d_to_quat(action[19:25]))
+    qpos = qpos.at[ids.palm_qadr:ids.palm_qadr + 3].set(action[WRIST_POS])
+    qpos = qpos.at[ids.palm_qadr + 3:ids.palm_qadr + 7].set(rot6d_to_quat(action[WRIST_ROT6D]))
     return qpos.at[ids.cube_qadr:ids.cube_qadr + 7].set(cube_pose)
 
 
@@ -132,7 +141,7 @@ def reset(m: mjx.Model, cfg: EnvConfig, key: jax.Array, cube_pos: jax.Array | No
         lo, hi = cube_start_region(m, ids, cfg)
         xy = jax.random.uniform(sub, (2,), minval=lo, maxval=hi)
         cube_pos = jnp.concatenate([xy, cube0[2:3]])
-    cube_pose = jnp.concatenate([jnp.asarray(cube_pos, cube0.dtype), cube0[3:7]])
+    cube_pose = jnp.concatenate([jnp.asarray(cube_pos, cube0.dtype), cube0[OBJ_QUAT]])
     action = start_action(m, ids, cfg) if start is None else jnp.asarray(start, jnp.float32)
     d = mjx.make_data(m)
     d = d.replace(qpos=_set_pose(m, ids, d.qpos, action, cube_pose))
@@ -142,7 +151,7 @@ def reset(m: mjx.Model, cfg: EnvConfig, key: jax.Array, cube_pos: jax.Array | No
     d = mjx.kinematics(m, d)
     goal = (jnp.asarray(cfg.goal_pos, jnp.float32) if cfg.goal_pos is not None
             else d.site_xpos[ids.goal_site])
-    return EnvState(data=d, t=jnp.int32(0), key=key, goal=goal, cube_start=cube_pose[:3],
+    return EnvState(data=d, t=jnp.int32(0), key=key, goal=goal, cube_start=cube_pose[OBJ_POS],
                     max_lift=jnp.zeros((), d.qpos.dtype), nan=jnp.bool_(False),
                     noise_scale=jnp.float32(cfg.noise_scale), ids=ids)
 

@@ -12,7 +12,8 @@ of the wrist and the quaternion of the object therefore stay valid rotations, an
 perturbation follows a chi distribution with 3 degrees of freedom times sigma (RMS sqrt(3) sigma).
 
 The functions are written once for an array module ``xp`` (numpy for C MuJoCo, jax.numpy for MJX),
-so the two backends apply exactly the same arithmetic to the same standard-normal draws; each
+so the two backends apply exactly the same arithmetic to the same standard-normal draws (the
+rotations are dexjax.spaces' conversions, which take ``xp`` too); each
 backend draws those from its own generator (a jax key per episode and step, or a numpy Generator
 seeded per episode).
 
@@ -27,7 +28,17 @@ import math
 
 import numpy as np
 
-from dexjax import spaces
+from dexjax.spaces import (
+    HAND,
+    OBJ_POS,
+    OBJ_QUAT,
+    WRIST_POS,
+    WRIST_ROT6D,
+    axis_angle_to_matrix,
+    axis_angle_to_quat,
+    quat_mul,
+    rotate_rot6d,
+)
 
 JOINT_SIGMA = math.radians(2.0)
 """rad, per hand joint, at scale 1."""
@@ -68,43 +79,6 @@ class NoiseSigmas:
                 raise ValueError(f"NoiseSigmas.{f.name} is {v!r}; expected a finite number >= 0")
 
 
-def rotvec_to_matrix(xp, w):
-    """Rotation vectors [..., 3] (rad) -> matrices [..., 3, 3] with array module ``xp``
-    (dexjax.spaces.axis_angle_to_matrix)."""
-    return spaces.axis_angle_to_matrix(w, xp)
-
-
-def rotvec_to_quat(xp, w):
-    """Rotation vectors [..., 3] (rad) -> unit quaternions [..., 4] (w, x, y, z)."""
-    t = xp.sqrt(xp.sum(w * w, axis=-1, keepdims=True))
-    small = t < 1e-8
-    ts = xp.where(small, 1.0, t)
-    s = xp.where(small, 0.5 - t * t / 48.0, xp.sin(0.5 * ts) / ts)
-    return xp.concatenate([xp.cos(0.5 * t), s * w], axis=-1)
-
-
-def quat_mul(xp, p, q):
-    """Hamilton product p * q of quaternions [..., 4] (w, x, y, z)."""
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return xp.stack([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ], axis=-1)
-
-
-def rotate_rot6d(xp, rot6d, rot):
-    """Left-multiply the rotation in rot6d [..., 6] by matrices rot [..., 3, 3] -> rot6d [..., 6].
-
-    The rot6d columns are R[:, 0] and R[:, 1], so (rot @ R)[:, j] = rot @ R[:, j].
-    """
-    c0 = xp.einsum("...ij,...j->...i", rot, rot6d[..., 0:3])
-    c1 = xp.einsum("...ij,...j->...i", rot, rot6d[..., 3:6])
-    return xp.concatenate([c0, c1], axis=-1)
-
-
 def component_scale(scale: float, component: str = "all") -> np.ndarray:
     """[3] per-component factors (``COMPONENTS`` order) for noise of ``scale`` on ``component``
     alone: ``scale`` for that component, 0 for the others; ``"all"``: ``scale`` for every
@@ -143,11 +117,13 @@ def apply_noise(xp, robot_state, object_pose, eps, scale, sigmas: NoiseSigmas = 
         (robot_state [25], object_pose [7]) with noise; rot6d and quaternion remain rotations.
     """
     s_joint, s_pos, s_rot = _per_component(scale)
-    joints = robot_state[0:16] + s_joint * sigmas.joint * eps[_J]
-    wpos = robot_state[16:19] + s_pos * sigmas.pos * eps[_WP]
-    wrot = rotate_rot6d(xp, robot_state[19:25], rotvec_to_matrix(xp, s_rot * sigmas.rot * eps[_WR]))
-    opos = object_pose[0:3] + s_pos * sigmas.pos * eps[_OP]
-    oquat = quat_mul(xp, rotvec_to_quat(xp, s_rot * sigmas.rot * eps[_OR]), object_pose[3:7])
+    joints = robot_state[HAND] + s_joint * sigmas.joint * eps[_J]
+    wpos = robot_state[WRIST_POS] + s_pos * sigmas.pos * eps[_WP]
+    wrot = rotate_rot6d(robot_state[WRIST_ROT6D],
+                        axis_angle_to_matrix(s_rot * sigmas.rot * eps[_WR], xp=xp), xp=xp)
+    opos = object_pose[OBJ_POS] + s_pos * sigmas.pos * eps[_OP]
+    oquat = quat_mul(axis_angle_to_quat(s_rot * sigmas.rot * eps[_OR], xp=xp),
+                     object_pose[OBJ_QUAT], xp=xp)
     return xp.concatenate([joints, wpos, wrot]), xp.concatenate([opos, oquat])
 
 

@@ -10,6 +10,7 @@ import dataclasses
 
 import numpy as np
 
+from dexjax.configs import check_positive_ints
 from dexjax.models.policy import PolicyConfig
 from dexjax.spaces import Tolerances
 
@@ -54,10 +55,7 @@ class PolicyTrainConfig:
             raise ValueError(
                 f"PolicyTrainConfig.policy must be a PolicyConfig, got {self.policy!r}"
             )
-        for name in ("epochs", "batch_size"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"PolicyTrainConfig.{name} must be a positive int, got {v!r}")
+        check_positive_ints(self, "epochs", "batch_size")
         for name in ("eval_every", "checkpoint_every", "seed"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:

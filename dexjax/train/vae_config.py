@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from dexjax.configs import check_positive_ints
 from dexjax.spaces import Tolerances
 
 
@@ -70,18 +71,10 @@ class TrainConfig:
         return self.anchor_jitter_mm / 1000.0, math.radians(self.anchor_jitter_deg)
 
     def __post_init__(self):
-        for name in (
-            "steps",
-            "batch_size",
-            "stride",
-            "log_every",
-            "eval_every",
-            "max_val_windows",
+        check_positive_ints(
+            self, "steps", "batch_size", "stride", "log_every", "eval_every", "max_val_windows",
             "keep_checkpoints",
-        ):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"TrainConfig.{name} must be a positive int, got {v!r}")
+        )
         if not isinstance(self.warmup_steps, int) or not 0 <= self.warmup_steps < self.steps:
             raise ValueError(
                 f"TrainConfig.warmup_steps must be an int in [0, steps={self.steps}), "
