@@ -188,7 +188,7 @@ def test_prior_build_writes_coverage_with_and_without_demos(tmp_path, monkeypatc
     from dexjax.data.windows import load_prior
     from dexjax.retarget import prior as P
 
-    monkeypatch.setattr(P, "_default_retarget", _stand_in_retarget)
+    monkeypatch.setattr(P, "retarget_batch", _stand_in_retarget)
     flags = ["--gen.num-sequences", "6", "--gen.seq-len", "40", "--val-fraction", "0.34"]
     assert main(["prior", "build", "--out", str(tmp_path / "a")] + flags) == 0
     cov = load_prior(tmp_path / "a").info["coverage"]

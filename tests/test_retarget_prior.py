@@ -8,13 +8,13 @@ import pytest
 
 from dexjax.data.containers import HandMotion, Trajectory
 from dexjax.data.generator import GeneratorConfig
-from dexjax.data.handframe import quat_to_matrix_np
 from dexjax.data.windows import load_prior, window_starts
 from dexjax.retarget import prior as P
+from dexjax.spaces import quat_to_matrix
 
 
 def _rot6d(q):
-    r = quat_to_matrix_np(q)
+    r = quat_to_matrix(q, xp=np)
     return np.concatenate([r[:, :, 0], r[:, :, 1]], axis=1)
 
 
@@ -79,7 +79,7 @@ def test_build_counts_nan_short_and_splits_by_sequence(tmp_path):
 def test_default_generator_source_and_cli(tmp_path, monkeypatch):
     from dexjax.cli import main
 
-    monkeypatch.setattr(P, "_default_retarget", stand_in_retarget)
+    monkeypatch.setattr(P, "retarget_batch", stand_in_retarget)
     rc = main(["prior", "build", "--out", str(tmp_path / "p"), "--gen.num-sequences", "6",
                "--gen.seq-len", "40", "--seed", "2"])
     assert rc == 0
