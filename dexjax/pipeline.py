@@ -25,19 +25,23 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.configs import save_json, to_dict
+from dexjax.data.containers import HandMotion, save
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import EpochEvaluator, run_evaluation
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.presets import HEADS, QuickstartConfig
 from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
-from dexjax.retarget import retarget_batch
+from dexjax.retarget import retarget, retarget_batch
+from dexjax.retarget.plots import plot_retarget_strip
 from dexjax.retarget.prior import build_prior
 from dexjax.sim.demos import load_demos, make_demos, plot_demos, task_config
+from dexjax.sim.task import EnvConfig, load_task_mjmodel, start_action, task_ids
+from dexjax.spaces import FINGERS, WRIST_POS, WRIST_ROT6D
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy_config import PolicyTrainConfig
 from dexjax.train.policy_loop import train_policy
-from dexjax.train.vae_checkpoint import vae_finished
+from dexjax.train.vae_checkpoint import load_vae, vae_finished
 from dexjax.train.vae_loop import train_vae
 
 TASK_FILE = "task.json"
@@ -48,9 +52,6 @@ episode length) it was trained for, which `dexjax evaluate` runs by default."""
 def scene_workspace(base: WorkspaceConfig) -> WorkspaceConfig:
     """``base`` enabled and centred on the scene's start palm pose (position and orientation);
     its ranges are kept. Task-agnostic: it uses the robot's scene, not the demos."""
-    from dexjax.sim.task import EnvConfig, load_task_mjmodel, start_action, task_ids
-    from dexjax.spaces import WRIST_POS, WRIST_ROT6D
-
     env_cfg = EnvConfig()
     m = load_task_mjmodel(env_cfg)
     a = np.asarray(start_action(m, task_ids(m), env_cfg), float)
@@ -159,8 +160,6 @@ def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: Quickst
               path: Path) -> dict:
     """``dexjax vae cover`` for the quickstart (dexjax.evaluate.cover.cover_report), with the
     policy's chunking and tolerances, written to ``path`` (JSON)."""
-    from dexjax.train.vae_checkpoint import load_vae
-
     cover_cfg = CoverConfig(policy=cfg.policy_train.policy, tolerances=cfg.policy_train.tolerances,
                             blend=cfg.eval.blend)
     report = cover_report(prior_dir, load_vae(vae_dir), demos, env_cfg, cover_cfg)
@@ -233,11 +232,6 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
 def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:
     """Retarget a real [T, 21, 3] keypoint sequence (wrist frame) and write its per-frame,
     per-finger residual table and a strip figure."""
-    from dexjax.data.containers import HandMotion, save
-    from dexjax.retarget import retarget
-    from dexjax.retarget.plots import plot_retarget_strip
-    from dexjax.spaces import FINGERS
-
     keypoints = np.load(path)
     motion = HandMotion.from_wrist_frame_keypoints(keypoints, fps=30.0, meta={"name": path.stem})
     traj = retarget(motion, rcfg)

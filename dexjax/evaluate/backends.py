@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dexjax import schema as S
-from dexjax.configs import check_positive_ints
+from dexjax.configs import check_positive_ints, to_dict
 from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import (
     DEFAULT_BLEND,
@@ -32,7 +32,10 @@ from dexjax.evaluate.rollout import (
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
 from dexjax.progress import progress
-from dexjax.results import atomic_open, atomic_write_text
+from dexjax.results import ResultsDir, atomic_open, atomic_write_text
+from dexjax.sim.cenv import CEnv
+from dexjax.sim.demos import read_index, task_config
+from dexjax.sim.task import EnvConfig
 from dexjax.spaces import OBJ_POS, chunk_to_world, object_features
 
 BACKENDS = ("mjx", "c")
@@ -222,8 +225,6 @@ def evaluate_c(
     """K episodes on C MuJoCo (dexjax.sim.cenv.CEnv), one after the other; same rows as MJX.
     The first ``eval_cfg.keep_rollouts`` episodes are saved under ``rollout_dir`` (if given).
     ``progress_desc`` non-empty: progress per episode under this name (dexjax.progress)."""
-    from dexjax.sim.cenv import CEnv
-
     env_cfg = dataclasses.replace(env_cfg, noise_scale=float(eval_cfg.noise))
     if env is None:
         env = CEnv(env_cfg)
@@ -305,9 +306,6 @@ def run_evaluation(
     seconds = time.perf_counter() - t0
     agg = aggregate(rows, by=(S.CONFIG, S.HEAD, S.NOISE, S.BACKEND, S.REAL_ROBOT))
     if out_dir is not None:
-        from dexjax.configs import to_dict
-        from dexjax.results import ResultsDir
-
         rd = ResultsDir(out_dir)
         rd.write_config(
             {"eval": to_dict(eval_cfg), "env": to_dict(env_cfg), "policy": to_dict(policy.cfg)},
@@ -329,12 +327,8 @@ def env_config_for(demos_dir: str | Path | None, base: Any = None):
     """The task's EnvConfig: that of a demos folder (goal = mean final object position, start =
     mean start action; dexjax.sim.demos.task_config) when given, else ``base`` (default
     EnvConfig())."""
-    from dexjax.sim.task import EnvConfig
-
     if demos_dir is None:
         return EnvConfig() if base is None else base
-    from dexjax.sim.demos import read_index, task_config
-
     return task_config(read_index(demos_dir))
 
 
@@ -382,8 +376,6 @@ class EpochEvaluator:
                                     **extra)
             else:
                 if name not in self._envs:
-                    from dexjax.sim.cenv import CEnv
-
                     self._envs[name] = CEnv(
                         dataclasses.replace(self.env_cfg, noise_scale=float(ev.noise))
                     )

@@ -37,9 +37,12 @@ import optax
 
 from dexjax import schema as S
 from dexjax.configs import check_positive_ints
+from dexjax.data.coverage import coverage_report
+from dexjax.data.windows import load_prior
 from dexjax.evaluate.rollout import DEFAULT_BLEND, check_blend, rollout_python_batch
 from dexjax.models.policy import PolicyConfig
 from dexjax.models.vae import decode_fn, encode_fn
+from dexjax.sim.cenv import CEnv
 from dexjax.spaces import (
     HAND,
     OBJ_POS,
@@ -246,8 +249,6 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
         encoder mean, "replay": {demos, lifted_rate, within_3cm_rate, per_demo}, "coverage":
         {demo_nn_rad_median, prior_nn_rad_median, ...}, "settings": {...}}.
     """
-    from dexjax.sim.cenv import CEnv
-
     pc = cfg.policy
     if (pc.chunk_len, pc.chunk_frame) != (vae.cfg.chunk_len, vae.cfg.chunk_frame):
         raise ValueError(f"CoverConfig.policy has chunk_len {pc.chunk_len}, chunk_frame "
@@ -290,9 +291,6 @@ def vae_cover(vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig(),
 def cover_report(prior, vae, demos: Sequence, env_cfg, cfg: CoverConfig = CoverConfig()) -> dict:
     """``vae_cover`` with the prior's coverage of the demos' hand poses: what ``dexjax vae cover``
     and the quickstart write. prior: the PriorDataset the VAE was trained on (or its folder)."""
-    from dexjax.data.coverage import coverage_report
-    from dexjax.data.windows import load_prior
-
     prior = load_prior(prior) if not hasattr(prior, "frames") else prior
     joints = np.concatenate([np.asarray(d.actions)[:, HAND] for d in demos])
     return vae_cover(vae, demos, env_cfg, cfg, coverage=coverage_report(prior, joints))

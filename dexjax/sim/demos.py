@@ -57,7 +57,7 @@ from dexjax.sim.demonstrator import (
     robot_hand_frame,
 )
 from dexjax.sim.task import EnvConfig
-from dexjax.spaces import NUM_HAND_JOINTS, OBJ_POS
+from dexjax.spaces import HAND_JOINTS, NUM_HAND_JOINTS, OBJ_POS
 
 INDEX = "index.json"
 
@@ -333,8 +333,6 @@ def plot_demos(directory: str | Path, path: str | Path, joints=PLOT_JOINTS) -> P
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from dexjax.spaces import HAND_JOINTS
 
     index = read_index(directory)
     rows = [(j, HAND_JOINTS.index(j), "rad") for j in joints]

@@ -26,6 +26,7 @@ from dexjax.sim import noise
 from dexjax.sim.task import (
     EnvConfig,
     TaskIds,
+    configure_mjmodel,
     cube_default,
     cube_start_region,
     load_task_mjmodel,
@@ -90,8 +91,6 @@ def make_mjx_model(cfg: EnvConfig, mj_model: mujoco.MjModel | None = None) -> mj
         cfg: the task config.
         mj_model: a C model of the scene (default: dexjax.hand.model.load_scene_mjmodel()).
     """
-    from dexjax.sim.task import configure_mjmodel
-
     mm = load_task_mjmodel(cfg) if mj_model is None else configure_mjmodel(mj_model, cfg)
     return mjx.put_model(mm)
 

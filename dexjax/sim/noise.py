@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import numpy as np
 
 from dexjax.spaces import (
@@ -134,6 +135,4 @@ def draw_numpy(rng: np.random.Generator) -> np.ndarray:
 
 def draw_jax(key):
     """[NUM_NOISE] standard normal draws from a jax key (the MJX backend)."""
-    import jax
-
     return jax.random.normal(key, (NUM_NOISE,))

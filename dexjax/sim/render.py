@@ -12,6 +12,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -182,8 +183,6 @@ def render_rgb(m: mujoco.MjModel, d: mujoco.MjData, cfg: RenderConfig) -> np.nda
 
 def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an [H, W, 3] uint8 RGB image as PNG (OpenCV), atomically; returns the path."""
-    import cv2
-
     path = Path(path)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
