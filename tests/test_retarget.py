@@ -1,6 +1,8 @@
 """dexjax.retarget against independent references: forward kinematics of known poses, brute-force
 nearest feasible poses, closed-form frames and rotations, and the real 621-frame sequence."""
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +13,7 @@ from dexjax.cli import main as cli_main
 from dexjax.commands.retarget import read_output
 from dexjax.data.containers import HandMotion, Trajectory, load, save
 from dexjax.hand.kinematics import finger_forward, forward_kinematics, load_hand
+from dexjax.ik import box_starts
 from dexjax.retarget import (
     RetargetConfig,
     bridge,
@@ -22,8 +25,8 @@ from dexjax.retarget import (
     solve_sequences,
     stacked_fingers,
 )
+from dexjax.retarget.batch import KEYPOINTS_EVALUATED, batch_chains, batch_kinematics
 from dexjax.retarget.chain import finger_chain_jacobian
-from dexjax.ik import box_starts
 from dexjax.retarget.pipeline import (
     bridge_affected,
     prepare_motion,
@@ -32,7 +35,6 @@ from dexjax.retarget.pipeline import (
     sequence_targets,
 )
 from dexjax.retarget.plots import plot_retarget_strip
-from dexjax.retarget.solve import KEYPOINTS_EVALUATED, _kinematics, batch_chains
 from dexjax.spaces import (
     FINGER_JOINTS,
     FINGER_KEYPOINTS,
@@ -134,7 +136,7 @@ def test_batch_chains_give_each_fingers_keypoints_and_jacobian(hand):
     lo, hi = np.asarray(hand.lower), np.asarray(hand.upper)
     q16 = lo + rng.uniform(size=16) * (hi - lo)
     q = np.where(joints >= 0, q16[joints], 0.0).T  # [n, F]
-    kp, jac = (np.asarray(a) for a in _kinematics(chains, jnp.asarray(q, jnp.float32)))
+    kp, jac = (np.asarray(a) for a in batch_kinematics(chains, jnp.asarray(q, jnp.float32)))
     eps = 1e-3
     for f, name in enumerate(FINGERS):
         idx = list(FINGER_JOINTS[name])
@@ -371,12 +373,12 @@ def test_calibration_uses_median_bone_lengths():
     lengths = calibrate_human_lengths(kp, valid, "sequence")
     idx = FINGER_KEYPOINTS["index"]
     ref = sum(
-        np.median(np.linalg.norm(kp[:, b] - kp[:, a], axis=-1)) for a, b in zip(idx[:-1], idx[1:])
+        np.median(np.linalg.norm(kp[:, b] - kp[:, a], axis=-1)) for a, b in itertools.pairwise(idx)
     )
     np.testing.assert_allclose(lengths[1], ref)
     first = calibrate_human_lengths(kp, valid, "first_frame")
     np.testing.assert_allclose(
-        first[1], sum(np.linalg.norm(kp[0, b] - kp[0, a]) for a, b in zip(idx[:-1], idx[1:]))
+        first[1], sum(np.linalg.norm(kp[0, b] - kp[0, a]) for a, b in itertools.pairwise(idx))
     )
 
 

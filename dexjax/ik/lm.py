@@ -116,7 +116,7 @@ class LMState:
 
     Unknowns lie on the leading axis and any trailing axes are a batch (``[N, ...]``), so the
     step functions ``lm_start``, ``lm_propose`` and ``lm_update`` serve one problem (``solve``,
-    vmapped by its callers) and structure-of-arrays batches alike (dexjax.retarget.solve, where
+    vmapped by its callers) and structure-of-arrays batches alike (dexjax.retarget.sequence, where
     a trailing batch axis keeps every operation elementwise and vectorised).
 
     Attributes:

@@ -1,11 +1,13 @@
 """dexjax.retarget: human hand keypoints -> 25-D robot trajectories (per-finger LM fingertip IK).
 
 ``retarget(motion, cfg) -> Trajectory`` and ``retarget_batch(motions, cfg)``; the frames, the
-calibration and the scaling are explained in dexjax.retarget.mapping, the IK in
-dexjax.retarget.solve, the checks and NaN handling in dexjax.retarget.pipeline.
+calibration and the scaling are explained in dexjax.retarget.mapping, the IK's two stages in
+dexjax.retarget.stages (solved along sequences by dexjax.retarget.sequence, one frame by
+dexjax.retarget.frame), the checks and NaN handling in dexjax.retarget.pipeline.
 """
 
 from dexjax.retarget.config import RetargetConfig
+from dexjax.retarget.frame import solve_frame, stacked_fingers
 from dexjax.retarget.mapping import calibrate_human_lengths, finger_targets, hand_frame, palm_pose
 from dexjax.retarget.pipeline import (
     bridge,
@@ -17,13 +19,8 @@ from dexjax.retarget.pipeline import (
     retarget_batch,
     robot_reference,
 )
-from dexjax.retarget.solve import (
-    FrameSolution,
-    solve_frame,
-    solve_sequence,
-    solve_sequences,
-    stacked_fingers,
-)
+from dexjax.retarget.sequence import solve_sequence, solve_sequences
+from dexjax.retarget.stages import FrameSolution
 
 __all__ = [
     "FrameSolution",

@@ -30,7 +30,7 @@ class RetargetConfig:
         finger_joint_weight: temporal pull (m/rad) of a 3-DoF finger's joints towards the previous
             frame's solution in the first stage of warm frames: a joint direction whose fingertip
             sensitivity is well below this barely moves per frame (the abduction of a curled
-            finger), so ill-determined directions do not jump; dexjax.retarget.solve. 0.04 keeps
+            finger), so ill-determined directions do not jump; dexjax.retarget.stages. 0.04 keeps
             the real sequence's robot bone angles within 1.5x the human's + 0.1 rad.
         thumb_keypoint_weight: weight of the thumb's MCP and IP keypoint targets in the thumb's
             first stage. The thumb has 4 DoF for a 3-D fingertip, one redundant direction: these
@@ -40,7 +40,7 @@ class RetargetConfig:
         pull_error_scale, pull_max_factor: the temporal pulls grow by the factor
             ``clip(e / pull_error_scale, 1, pull_max_factor)`` with the previous pose's fingertip
             distance e to this frame's target (metres; scale 0: fixed pull;
-            dexjax.retarget.solve.temporal_weight). On the real sequence the factor trades jumps
+            dexjax.retarget.stages.temporal_weight). On the real sequence the factor trades jumps
             for lag on targets out of reach: cap 3 leaves 4 joint steps > 0.3 rad on frames
             whose human bone angles change < 0.3 rad, p95 residual 16 mm; no cap: none, 26 mm.
         polish_weight: weight (m/rad) of the second, fingertip-only stage, which pulls towards the
@@ -49,7 +49,7 @@ class RetargetConfig:
         polish_max_step, polish_step_ratio: on warm frames the polish may move each joint from
             the stage-1 pose by at most ``polish_step_ratio`` times that joint's stage-1 move plus
             ``polish_max_step`` (radians); a longer polish step is cut there and later frames
-            approach the target through the temporal pull (dexjax.retarget.solve.limit_polish).
+            approach the target through the temporal pull (dexjax.retarget.stages.limit_polish).
         hand_size_range: accepted median wrist -> middle-MCP distance of the input in metres;
             outside it the input is rejected as wrong units (e.g. centimetres) or not a hand.
         min_palm_size: a frame whose wrist -> middle-MCP distance is below this (metres) has no

@@ -16,7 +16,7 @@ Steps for each sequence:
 2. Human finger lengths calibrated per sequence (dexjax.retarget.mapping).
 3. On the device, one jitted program for the whole batch (``vmap`` over sequences): the hand
    frame and per-finger scaled palm-frame targets of every frame, the per-finger IK along time
-   of the whole batch (warm starts; dexjax.retarget.solve.solve_sequences), the palm's world
+   of the whole batch (warm starts; dexjax.retarget.sequence.solve_sequences), the palm's world
    pose, the 25-D actions.
 
 Sequences of one batch are padded to a common length (a multiple of ``length_bucket``, repeating
@@ -48,7 +48,7 @@ from dexjax.retarget.mapping import (
     palm_pose,
     palm_size,
 )
-from dexjax.retarget.solve import solve_sequences
+from dexjax.retarget.sequence import solve_sequences
 from dexjax.spaces import FINGERS, NUM_HAND_JOINTS, make_action, quat_to_matrix
 
 _MIN_FINGER_LENGTH = 0.01  # metres; a shorter human finger chain is a broken input

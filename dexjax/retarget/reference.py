@@ -3,7 +3,7 @@
 Shape letters: T frames, F = 5 fingers, C = 4 chain keypoints, S steps, n a finger's joints,
 J = 16 joints.
 
-The algorithm of dexjax.retarget.solve (two stages per finger and frame, the temporal pull grown
+The algorithm of dexjax.retarget.sequence (two stages per finger and frame, the temporal pull grown
 with the start's fingertip error, the polish step limit, the first frame from ``cfg.num_starts``
 starts), written the way a user of numpy and scipy writes it: each finger's forward kinematics and
 its analytic Jacobian in numpy from the model constants of HandKinematics (read once as float64
@@ -173,7 +173,7 @@ def solve_finger_scipy(
     cfg: RetargetConfig,
     tol: tuple[float, float, float],
 ) -> tuple[np.ndarray, float, float]:
-    """One finger of one frame, the two stages of dexjax.retarget.solve.
+    """One finger of one frame, the two stages of dexjax.retarget.stages.
 
     Args:
         chain: the finger's NumpyChain. finger: its name in FINGERS.
@@ -216,7 +216,7 @@ def solve_sequence_scipy(
 
     Returns:
         (q [T, J] rad, fingertip residual [T, F] m). Frame 0 keeps, per finger, the start of the
-        lowest stage-1 keypoint cost (ties: the earlier start), as dexjax.retarget.solve does.
+        lowest stage-1 keypoint cost (ties: the earlier start), as dexjax.retarget.sequence does.
     """
     targets = np.asarray(targets, float)
     chains = numpy_chains(hand)
