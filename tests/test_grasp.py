@@ -59,6 +59,8 @@ def test_scripted_grasp_lifts_the_cube_in_c_mujoco():
         check_lift(cube, start)
 
 
+# slow (70 s on a 2-core CPU, MJX compile): the C-MuJoCo grasp test runs by default, and tests/test_sim_env.py checks MJX against C MuJoCo
+@pytest.mark.slow
 def test_scripted_grasp_lifts_the_cube_in_mjx():
     """Four cube starts, one MJX batch (shared with tests/test_scene.py, see mjx_batch.py)."""
     r = run_batch()

@@ -112,6 +112,8 @@ def _run_file(script: str, devices: int, *argv: str) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+# slow (85 s on a 2-core CPU): the sharding itself is checked by test_map_sharded_uses_every_device_and_matches_one_device
+@pytest.mark.slow
 def test_sharded_vae_sweep_matches_one_device():
     """Three seeds of one sweep cell on 1 and on 2 simulated devices (padded to 4): the same
     validation errors."""
