@@ -131,12 +131,19 @@ def test_batch_chains_give_each_fingers_keypoints_and_jacobian(hand):
     # The sequence solver runs all five fingers in the thumb's chain structure (the 3-DoF
     # fingers' coupled DIP through a padding joint): its keypoints against finger_forward,
     # its Jacobian against central differences of finger_forward; the padding joint's column is 0.
-    chains, joints = batch_chains(hand, 1, CFG, jnp.float32)
+    # With a finger keypoint weight every finger's intermediate keypoints are evaluated; by
+    # default only the thumb's (the first of the five slots).
+    assert batch_chains(hand, 1, CFG, jnp.float32)[0].mid == 1
+    cfg = RetargetConfig(finger_keypoint_weight=0.1)
+    chains, joints = batch_chains(hand, 1, cfg, jnp.float32)
+    assert chains.mid == len(FINGERS)
     rng = np.random.default_rng(2)
     lo, hi = np.asarray(hand.lower), np.asarray(hand.upper)
     q16 = lo + rng.uniform(size=16) * (hi - lo)
     q = np.where(joints >= 0, q16[joints], 0.0).T  # [n, F]
-    kp, jac = (np.asarray(a) for a in batch_kinematics(chains, jnp.asarray(q, jnp.float32)))
+    kin = batch_kinematics(chains, jnp.asarray(q, jnp.float32))
+    kp = np.concatenate([np.asarray(kin.mid), np.asarray(kin.tip)[None]])
+    jac = np.concatenate([np.asarray(kin.mid_jac), np.asarray(kin.tip_jac)[None]])
     eps = 1e-3
     for f, name in enumerate(FINGERS):
         idx = list(FINGER_JOINTS[name])

@@ -1,21 +1,29 @@
 """The five fingers of B sequences as one batch of chains in the thumb's structure, laid out as a
 structure of arrays (problems on the trailing axis P), with their kinematics and normal equations.
 
-Shape letters: K evaluated keypoints, n = 4 joints of a chain, P = F * B problems.
+Shape letters: K = 3 evaluated keypoints (two intermediate ones, the tip last), n = 4 joints of a
+chain, P = F * B problems, M <= P the leading problems whose intermediate keypoints are weighted.
 
 The 3-DoF fingers take the thumb's structure (``batch_chains``: their coupled DIP hinge driven
 through a fixed fourth joint), so one loop body of dexjax.retarget.sequence serves all five
 fingers. Every operation is elementwise over P (dexjax.retarget.chain's closed-form kinematics).
+The intermediate keypoints enter only stage 1 and only where their weight is not 0 (by default
+the thumb's, ``RetargetConfig.finger_keypoint_weight`` being 0): they are evaluated for the
+first M problems alone (the thumbs come first), so the other fingers' kinematics and normal
+equations are those of the tip alone.
 """
 
 from __future__ import annotations
+
+import functools
+import operator
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from dexjax.retarget.chain import ChainConstants, chain_constants, chain_forward
+from dexjax.retarget.chain import ChainConstants, chain_constants, chain_hinges, chain_points
 from dexjax.retarget.config import RetargetConfig
 from dexjax.retarget.stages import stage_weights
 from dexjax.spaces import FINGER_JOINTS, FINGERS
@@ -32,8 +40,10 @@ class BatchChains:
         active: [n, P] 1 for a real joint, 0 for the padding joint (it gets no joint pull, so it
             does not enter the damping's ``max(diag(J^T J))``).
         lower, upper: [n, P] joint limits, rad (0 and 0 for the padding joint).
-        wsq1, wsq2: [K, P] squared weights of the evaluated keypoints in stage 1 and the polish.
+        w_mid: [M] squared stage-1 weight of the intermediate keypoints (0 in the polish; the
+            tip's weight is 1 in both stages).
         w_q: [P] the stage-1 temporal pull of warm frames, m/rad.
+        mid: static M, the leading problems whose intermediate keypoints are evaluated.
     """
 
     consts: ChainConstants
@@ -41,13 +51,29 @@ class BatchChains:
     active: jnp.ndarray
     lower: jnp.ndarray
     upper: jnp.ndarray
-    wsq1: jnp.ndarray
-    wsq2: jnp.ndarray
+    w_mid: jnp.ndarray
     w_q: jnp.ndarray
+    mid: int = struct.field(pytree_node=False)
+
+
+@struct.dataclass
+class Kinematics:
+    """The evaluated keypoints of a batch of chains and their Jacobians.
+
+    Attributes:
+        tip: [3, P] fingertips, palm frame, m. tip_jac: [3, n, P] m/rad.
+        mid: [2, 3, M] the intermediate keypoints of the first M chains, m. mid_jac: [2, 3, n, M].
+    """
+
+    tip: jnp.ndarray
+    tip_jac: jnp.ndarray
+    mid: jnp.ndarray
+    mid_jac: jnp.ndarray
 
 
 KEYPOINTS_EVALUATED: tuple[int, ...] = (1, 2, 3)
-"""Chain keypoints the sequence solver evaluates (the tip last); the base is fixed."""
+"""Chain keypoints the sequence solver evaluates: the intermediate ones (``Kinematics.mid``)
+and the tip (``Kinematics.tip``); the base is fixed."""
 
 
 def batch_chains(hand, num: int, cfg: RetargetConfig, dtype) -> tuple[BatchChains, np.ndarray]:
@@ -58,7 +84,8 @@ def batch_chains(hand, num: int, cfg: RetargetConfig, dtype) -> tuple[BatchChain
     has the thumb's structure, so all five share one loop body. The padding joint is fixed at 0
     (bounds 0, 0), its Jacobian column and pull are 0: the LM steps of the real joints are those of
     the 3-joint problem (the appended zero row and column leave the Cholesky factor of the others
-    unchanged), and its keypoint weights of 0 make the fingers' extra keypoints cost nothing.
+    unchanged), and the fingers' intermediate keypoints are weighted with ``finger_keypoint_weight`` (by
+    default 0: not evaluated, ``BatchChains.mid``).
 
     Args:
         hand: HandKinematics. num: B sequences. cfg: settings (weights). dtype: float dtype.
@@ -98,61 +125,102 @@ def batch_chains(hand, num: int, cfg: RetargetConfig, dtype) -> tuple[BatchChain
     def limit(v):
         return jnp.where(joints.T >= 0, jnp.asarray(v, dtype)[joints.T], 0.0)  # [n, F]
 
-    weights1, weights2 = [], []
-    for finger in FINGERS:
-        w_k, _ = stage_weights(finger, cfg)
-        weights1.append([w_k if c < 3 else 1.0 for c in KEYPOINTS_EVALUATED])
-        weights2.append([0.0 if c < 3 else 1.0 for c in KEYPOINTS_EVALUATED])
+    w_k = [stage_weights(f, cfg)[0] for f in FINGERS]
+    weighted = [f for f, w in enumerate(w_k) if w > 0]
+    mid = num * (weighted[-1] + 1 if weighted else 0)
     chains = BatchChains(
         consts=jax.tree.map(slots, consts),
         tie=slots(np.array(tie)),
         active=slots((joints.T >= 0).astype(dtype)),
         lower=slots(limit(hand.lower)),
         upper=slots(limit(hand.upper)),
-        wsq1=slots(np.square(np.array(weights1, dtype).T)),
-        wsq2=slots(np.square(np.array(weights2, dtype).T)),
+        w_mid=slots(np.square(np.array(w_k, dtype)))[:mid],
         w_q=slots(np.array([stage_weights(f, cfg)[1] for f in FINGERS], dtype)),
+        mid=mid,
     )
     return chains, joints
 
 
-def batch_kinematics(ch: BatchChains, q: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Evaluated keypoints [K, 3, P] m and their Jacobian [K, 3, n, P] m/rad at q [n, P]: the
-    chain driven by q, with a tied chain's last input q[2] and its column added to joint 2's."""
+def _sum(terms):
+    """The sum of a non-empty list of arrays, as elementwise adds (no reduction kernel)."""
+    return functools.reduce(operator.add, terms)
+
+
+def _lanes(tree, m: int):
+    """The first m problems of every array of a pytree (trailing axis P)."""
+    return jax.tree.map(lambda a: a[..., :m], tree)
+
+
+def batch_kinematics(ch: BatchChains, q: jnp.ndarray, barrier=None) -> Kinematics:
+    """The evaluated keypoints and their Jacobians at q [n, P]: the chain driven by q, with a
+    tied chain's last input q[2] and its column added to joint 2's; the intermediate keypoints
+    for the first ``ch.mid`` chains (``barrier``: see ``chain_hinges``)."""
     last = q.shape[0] - 1
+    n = q.shape[0]
     q_chain = q.at[last].set(jnp.where(ch.tie, q[last - 1], q[last]))
-    kp, jac = chain_forward(ch.consts, q_chain, KEYPOINTS_EVALUATED)
-    tail = jac[:, :, last]
-    cols = [jac[:, :, j] for j in range(last - 1)]
-    cols += [jac[:, :, last - 1] + jnp.where(ch.tie, tail, 0.0), jnp.where(ch.tie, 0.0, tail)]
-    return kp, jnp.stack(cols, axis=2)
+    hinges = chain_hinges(ch.consts, q_chain, barrier)
+
+    def tied(jac, tie):
+        tail = jac[:, :, last]
+        cols = [jac[:, :, j] for j in range(last - 1)]
+        cols += [jac[:, :, last - 1] + jnp.where(tie, tail, 0.0), jnp.where(tie, 0.0, tail)]
+        return jnp.stack(cols, axis=2)
+
+    tip, tip_jac = chain_points(ch.consts, hinges, KEYPOINTS_EVALUATED[-1:], n, barrier)
+    m = ch.mid
+    mid, mid_jac = chain_points(
+        _lanes(ch.consts, m), _lanes(hinges, m), KEYPOINTS_EVALUATED[:-1], n, barrier
+    )
+    return Kinematics(tip[0], tied(tip_jac, ch.tie)[0], mid, tied(mid_jac, ch.tie[:m]))
 
 
-def normal_equations(kp, jac, tgt, wsq, x, q_ref, w_reg, active):
-    """Cost, J^T r and J^T J of ``r = [w_k (kp_k - tgt_k) for each keypoint, w_reg (x - q_ref)]``.
+def _least_squares_terms(points, jac, target, weight):
+    """(0.5 sum w |e|^2 [L], J^T w e [n, L], J^T w J [n, n, L]) of the points [R, 3, L] with
+    Jacobians [R, 3, n, L] against targets [R, 3, L] (weight: [L] or a number), every sum
+    unrolled into elementwise adds and J^T J built from its upper triangle."""
+    n = jac.shape[2]
+    rows = [(r, i) for r in range(points.shape[0]) for i in range(3)]
+    err = {k: weight * (points[k] - target[k]) for k in rows}
+    cost = 0.5 * _sum([err[k] * (points[k] - target[k]) for k in rows])
+    grad = [_sum([jac[k[0], k[1], a] * err[k] for k in rows]) for a in range(n)]
+    wjac = {(k, a): weight * jac[k[0], k[1], a] for k in rows for a in range(n)}
+    jtj = [[None] * n for _ in range(n)]
+    for a in range(n):
+        for b in range(a, n):
+            jtj[a][b] = jtj[b][a] = _sum([wjac[k, a] * jac[k[0], k[1], b] for k in rows])
+    return cost, jnp.stack(grad), jnp.stack([jnp.stack(row) for row in jtj])
+
+
+def normal_equations(kin: Kinematics, tgt, w_mid, x, q_ref, w_reg, active):
+    """Cost, J^T r and J^T J of ``r = [tip - tgt_tip, w (mid_k - tgt_k) for the intermediate
+    keypoints, w_reg (x - q_ref)]``.
 
     Args:
-        kp: [K, 3, P] m. jac: [K, 3, n, P] m/rad. tgt: [K, 3, P] m. wsq: [K, P] squared weights.
+        kin: Kinematics at x. tgt: [K, 3, P] m (the tip last). w_mid: [M] the intermediate
+            keypoints' squared weight w^2 (0 in the polish).
         x, q_ref: [n, P] rad. w_reg: [P] m/rad. active: [n, P] 1 where the pull applies.
 
     Returns:
         (cost [P] m^2, grad [n, P], jtj [n, n, P], keypoint cost [P] m^2 without the pull).
     """
-    err = kp - tgt
-    werr = wsq[:, None] * err
-    kp_cost = 0.5 * jnp.sum(werr * err, axis=(0, 1))
+    n, p = x.shape
+    kp_cost, grad, jtj = _least_squares_terms(kin.tip[None], kin.tip_jac[None], tgt[-1:], 1.0)
+    m = kin.mid.shape[-1]
+    if m:
+        terms = _least_squares_terms(kin.mid, kin.mid_jac, tgt[:-1, :, :m], w_mid)
+
+        def pad(a):
+            return jnp.concatenate([a, jnp.zeros((*a.shape[:-1], p - m), a.dtype)], axis=-1)
+
+        kp_cost, grad, jtj = (a + pad(b) for a, b in zip((kp_cost, grad, jtj), terms))
     pull = x - q_ref
     w2 = w_reg * w_reg
-    cost = kp_cost + 0.5 * w2 * jnp.sum(pull * pull, axis=0)
-    grad = jnp.sum(jac * werr[:, :, None], axis=(0, 1)) + w2 * pull
-    n = x.shape[0]
-    wjac = wsq[:, None, None] * jac
-    jtj = jnp.sum(wjac[:, :, :, None] * jac[:, :, None, :], axis=(0, 1))
+    cost = kp_cost + 0.5 * w2 * _sum([pull[a] * pull[a] for a in range(n)])
     diag = jnp.eye(n, dtype=x.dtype)[:, :, None] * (w2 * active)[:, None]
-    return cost, grad, jtj + diag, kp_cost
+    return cost, grad + w2 * pull, jtj + diag, kp_cost
 
 
-def tip_error(kp, tgt):
-    """[P] distance of the fingertip (the last evaluated keypoint) to its target, m."""
-    d = kp[-1] - tgt[-1]
+def tip_error(kin: Kinematics, tgt):
+    """[P] distance of the fingertip to its target (``tgt[-1]``), m."""
+    d = kin.tip - tgt[-1]
     return jnp.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])

@@ -103,6 +103,72 @@ def _cross(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
     )
 
 
+def chain_hinges(k: ChainConstants, q: jnp.ndarray, barrier=None) -> list:
+    """Every hinge of a chain at the joints q: [(o_s [3, ...] anchor, m; N_s [3, 3, ...] frame
+    after the hinge turned)] for the steps s.
+
+    Args:
+        k: ChainConstants [...]. q: [n, ...] the finger's joints, rad.
+        barrier: optional function applied to each hinge's (anchor, frame) as they are computed
+            (dexjax.retarget.sequence passes a fusion barrier, so that XLA evaluates each once
+            instead of once in every array computed from it).
+    """
+    barrier = barrier or (lambda a: a)
+    zero = jnp.zeros_like(q[0])
+    m, o = k.m0, k.o0
+    hinges = []
+    for s, src in enumerate(k.src):
+        angle = k.c0[s] + k.c1[s] * q[src] if src >= 0 else k.c0[s] + zero
+        cos, sin = jnp.cos(angle), jnp.sin(angle)
+        cols = (cos * m[:, 0] + sin * m[:, 1], cos * m[:, 1] - sin * m[:, 0], m[:, 2])
+        o, turned = barrier((o, jnp.stack(cols, axis=1)))
+        hinges.append((o, turned))
+        if s + 1 < len(k.src):
+            o = o + _matvec(turned, k.d[s])
+            m = jnp.stack([_matvec(turned, k.a[s][:, j]) for j in range(3)], axis=1)
+    return hinges
+
+
+def chain_points(
+    k: ChainConstants, hinges: list, keypoints: tuple[int, ...], n: int, barrier=None
+) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Keypoints of a chain and their Jacobian from its hinges (``chain_hinges``).
+
+    Args:
+        k: ChainConstants [...]. hinges: ``chain_hinges(k, q)``.
+        keypoints: static chain indices (0 = base .. C - 1 = tip) to evaluate.
+        n: the chain's number of joints. barrier: as in ``chain_hinges``, for the keypoints.
+
+    Returns:
+        (kp [K, 3, ...] palm frame, m; jac [K, 3, n, ...] m/rad) for the K = len(keypoints).
+    """
+    barrier = barrier or (lambda a: a)
+    zero = jnp.zeros_like(hinges[0][0][0])
+    frames = [k.kp_frame[c] for c in keypoints]
+    points = barrier(
+        [
+            hinges[f - 1][0] + _matvec(hinges[f - 1][1], k.u[c])
+            for c, f in zip(keypoints, frames)
+            if f
+        ]
+    )
+    kps, jacs = [], []
+    for c, f in zip(keypoints, frames):
+        if f == 0:
+            kps.append(k.u[c] + zero)
+            jacs.append(jnp.zeros((3, n, *zero.shape), zero.dtype))
+            continue
+        x = points.pop(0)
+        cols = [jnp.zeros_like(x) for _ in range(n)]
+        for s in range(f):
+            if k.src[s] >= 0:
+                o_s, n_s = hinges[s]
+                cols[k.src[s]] = cols[k.src[s]] + k.c1[s] * _cross(n_s[:, 2], x - o_s)
+        kps.append(x)
+        jacs.append(jnp.stack(cols, axis=1))
+    return jnp.stack(kps), jnp.stack(jacs)
+
+
 def chain_forward(
     k: ChainConstants, q: jnp.ndarray, keypoints: tuple[int, ...]
 ) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -115,36 +181,7 @@ def chain_forward(
     Returns:
         (kp [K, 3, ...] palm frame, m; jac [K, 3, n, ...] m/rad) for the K = len(keypoints).
     """
-    n = q.shape[0]
-    zero = jnp.zeros_like(q[0])
-    m, o = k.m0, k.o0
-    hinges = []  # (o_s, N_s) per step
-    for s, src in enumerate(k.src):
-        angle = k.c0[s] + k.c1[s] * q[src] if src >= 0 else k.c0[s] + zero
-        cos, sin = jnp.cos(angle), jnp.sin(angle)
-        cols = (cos * m[:, 0] + sin * m[:, 1], cos * m[:, 1] - sin * m[:, 0], m[:, 2])
-        turned = jnp.stack(cols, axis=1)
-        hinges.append((o, turned))
-        if s + 1 < len(k.src):
-            o = o + _matvec(turned, k.d[s])
-            m = jnp.stack([_matvec(turned, k.a[s][:, j]) for j in range(3)], axis=1)
-    kps, jacs = [], []
-    for c in keypoints:
-        f = k.kp_frame[c]
-        if f == 0:
-            kps.append(k.u[c] + zero)
-            jacs.append(jnp.zeros((3, n, *zero.shape), q.dtype))
-            continue
-        o_f, n_f = hinges[f - 1]
-        x = o_f + _matvec(n_f, k.u[c])
-        cols = [jnp.zeros_like(x) for _ in range(n)]
-        for s in range(f):
-            if k.src[s] >= 0:
-                o_s, n_s = hinges[s]
-                cols[k.src[s]] = cols[k.src[s]] + k.c1[s] * _cross(n_s[:, 2], x - o_s)
-        kps.append(x)
-        jacs.append(jnp.stack(cols, axis=1))
-    return jnp.stack(kps), jnp.stack(jacs)
+    return chain_points(k, chain_hinges(k, q), keypoints, q.shape[0])
 
 
 def finger_chain_jacobian(hand, finger: str, q: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:

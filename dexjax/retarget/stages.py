@@ -98,13 +98,15 @@ def limit_polish(q_start, q_stage1, q_polish, warm, cfg: RetargetConfig) -> jnp.
 
     Returns:
         [n, ...] on warm frames ``q_stage1 + clip(q_polish - q_stage1, -a, a)`` with
-        ``a = polish_step_ratio * |q_stage1 - q_start| + polish_max_step``; ``q_polish`` on cold
-        frames. Where the fingertip determines a joint well, the temporally regularised stage 1
-        already takes most of the step and the polish finishes it within the limit; a polish that
-        must move a joint much further than stage 1 did follows an ill-conditioned direction (the
-        abduction of a curled finger, the thumb's redundant direction) and would make the
-        trajectory jump: it is cut, and later frames approach the target through the pull.
+        ``a = polish_step_ratio * |q_stage1 - q_start| + polish_max_step`` (exactly ``q_polish``
+        in the joints the limit does not cut); ``q_polish`` on cold frames. Where the fingertip
+        determines a joint well, the temporally regularised stage 1 already takes most of the step
+        and the polish finishes it within the limit; a polish that must move a joint much further
+        than stage 1 did follows an ill-conditioned direction (the abduction of a curled finger,
+        the thumb's redundant direction) and would make the trajectory jump: it is cut, and later
+        frames approach the target through the pull.
     """
     allow = cfg.polish_step_ratio * jnp.abs(q_stage1 - q_start) + cfg.polish_max_step
-    limited = q_stage1 + jnp.clip(q_polish - q_stage1, -allow, allow)
-    return jnp.where(warm, limited, q_polish)
+    step = q_polish - q_stage1
+    cut = warm & (jnp.abs(step) > allow)
+    return jnp.where(cut, q_stage1 + jnp.clip(step, -allow, allow), q_polish)
