@@ -21,9 +21,11 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from dexjax import schema as S
+from dexjax.analysis.plots import comparison_bars
 from dexjax.configs import save_json, to_dict
 from dexjax.data.containers import HandMotion, save
 from dexjax.data.workspace import WorkspaceConfig
@@ -221,7 +223,9 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     ev = ResultsDir(out / "eval")
     ev.write_table(S.EPISODES_TABLE.name, rows)
     ev.write_table(S.AGGREGATE_TABLE.name, agg)
-    plot_comparison(agg, ev.figure_path("comparison"))
+    ax = comparison_bars(agg)
+    savefig(ax.figure, ev.figure_path("comparison"), dpi=120)
+    plt.close(ax.figure)
     root.write_summary({**timings, "total_s": sum(timings.values()),  # each stage's own run
                         "inputs": inputs})
     log("\n" + format_table(agg))
@@ -246,30 +250,6 @@ def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:
     log(f"retargeted {res.shape[0]} frames: median fingertip residual "
         f"{np.median(res) * 1e3:.2f} mm, p95 {np.percentile(res, 95) * 1e3:.2f} mm, "
         f"converged {conv.mean():.1%}")
-
-
-def plot_comparison(agg: list[dict], path: Path) -> Path | None:
-    """A bar chart of the final distance (mean and CI) per policy and noise level."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
-    labels = [f"{r[S.CONFIG]}\nnoise {r[S.NOISE]:g}" for r in agg]
-    mean = np.asarray([r[S.FINAL_DIST] for r in agg]) * 100
-    lo = np.asarray([r[S.FINAL_DIST_LO] for r in agg]) * 100
-    hi = np.asarray([r[S.FINAL_DIST_HI] for r in agg]) * 100
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.bar(labels, mean, yerr=[mean - lo, hi - mean], capsize=4,
-           color=["C0" if r[S.CONFIG] == "latent" else "C1" for r in agg])
-    ax.set_ylabel("final distance to goal (cm)")
-    ax.set_title("latent vs direct policy, 95% bootstrap CI")
-    fig.tight_layout()
-    savefig(fig, path, dpi=120)
-    plt.close(fig)
-    return path
 
 
 def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seed: int, epochs: int,

@@ -110,7 +110,7 @@ if human is not None:
     err = 1e3 * np.linalg.norm(human[:, tips] - robot[:, tips], axis=-1)
     print("fingertip distance to the target, mm (thumb..pinky), median over frames:",
           np.round(np.median(err, axis=0), 2))
-    plots.retarget_overlays(human, robot, frames=[0, len(human) // 2, len(human) - 1])
+    retarget_view.retarget_overlays(human, robot, frames=[0, len(human) // 2, len(human) - 1])
     plt.show()"""),
 ]
 

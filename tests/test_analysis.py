@@ -261,17 +261,31 @@ def test_error_curves_bands_and_lines(plt):
     np.testing.assert_allclose(ax2.lines[0].get_ydata(), [0.5, 0.2, 0.1])
 
 
-def test_other_plots_draw(plt):
+def test_comparison_bars_heights_and_error_bars(plt):
     from dexjax.analysis import plots
+
+    agg = [{"config": h, "noise": n, "final_dist_m": d, "final_dist_m_lo": d - 0.01,
+            "final_dist_m_hi": d + 0.02} for h, n, d in (("latent", 0.0, 0.05), ("direct", 1.0, 0.12))]
+    ax = plots.comparison_bars(agg)
+    np.testing.assert_allclose([p.get_height() for p in ax.patches], [5.0, 12.0])
+    (lines,) = [c for c in ax.collections if len(c.get_segments())]
+    spans = [seg[:, 1] for seg in lines.get_segments()]
+    np.testing.assert_allclose([(s.min(), s.max()) for s in spans], [(4, 7), (11, 14)])
+    with pytest.raises(KeyError, match="final_dist_m_hi"):
+        plots.comparison_bars([{k: v for k, v in agg[0].items() if k != "final_dist_m_hi"}])
+
+
+def test_other_plots_draw(plt):
+    from dexjax.analysis import plots, retarget_view
 
     t = np.linspace(0, 1, 30)
     ax = plots.latent_pca_path(np.stack([np.cos(t), np.sin(t)], 1), np.zeros((5, 2)),
                                explained=(0.6, 0.3))
     assert "60%" in ax.get_xlabel()
     kp = np.random.default_rng(0).normal(size=(3, 21, 3)) * 0.05
-    fig = plots.retarget_overlays(kp, kp + 0.001, frames=[0, 2])
+    fig = retarget_view.retarget_overlays(kp, kp + 0.001, frames=[0, 2])
     assert len(fig.axes) == 2
-    ax2 = plots.retarget_overlay(kp[0], kp[1], plane="xy")
+    ax2 = retarget_view.retarget_overlay(kp[0], kp[1], plane="xy")
     assert len(ax2.lines) == 2 * 20 + 5  # 20 bones each, 5 fingertip links
     frames = {"success": np.zeros((3, 8, 10, 3), np.uint8),
               "failure": np.full((3, 8, 10, 3), 255, np.uint8)}
@@ -280,7 +294,7 @@ def test_other_plots_draw(plt):
     ax3 = plots.training_curves([{"step": i, "loss": 1.0 / (i + 1), "kl": 0.1} for i in range(5)])
     assert len(ax3.lines) == 2
     with pytest.raises(ValueError, match="expected \\(21, 3\\)"):
-        plots.retarget_overlay(np.zeros((20, 3)), np.zeros((21, 3)))
+        retarget_view.retarget_overlay(np.zeros((20, 3)), np.zeros((21, 3)))
     with pytest.raises(ValueError, match="same number of frames"):
         plots.frame_strip({"a": np.zeros((2, 4, 4, 3)), "b": np.zeros((3, 4, 4, 3))})
     with pytest.raises(KeyError, match="none of the columns"):

@@ -4,15 +4,16 @@ Every function takes rows (a pandas DataFrame or dict rows) or arrays, draws int
 given (else a new figure) and returns the Axes (or the Figure, for multi-panel figures).
 matplotlib is imported on first use.
 
-Figures: ``heatmap`` (sweep over latent size D x chunk length N), ``error_curves`` and its two
-presets ``error_vs_epochs`` / ``error_vs_num_demos`` (mean with bootstrap CI bands, one line per
-policy and noise level), ``training_curves``, ``latent_pca_path``, ``retarget_overlay`` (human vs
-robot keypoints), ``frame_strip`` (rendered rollout frames, success and failure side by side).
+Figures: ``heatmap`` (sweep over latent size D x chunk length N), ``comparison_bars`` (the
+quickstart's final distance per head and noise), ``error_curves`` and its two presets
+``error_vs_epochs`` / ``error_vs_num_demos`` (mean with bootstrap CI bands, one line per policy
+and noise level), ``training_curves``, ``latent_pca_path``, ``chained_reconstruction``,
+``frame_strip`` (rendered rollout frames, success and failure side by side). The retargeting
+overlay (human vs robot keypoints) is in ``dexjax.analysis.retarget_view``.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -27,7 +28,7 @@ from dexjax.analysis.stats import aggregate
 Rows = pd.DataFrame | Iterable[Mapping[str, Any]]
 
 
-def _plt():
+def pyplot():
     """matplotlib.pyplot (a dependency of dexjax), on whatever backend the caller has."""
     import matplotlib.pyplot as plt  # headless machines fall back to Agg; notebooks keep theirs
 
@@ -38,10 +39,12 @@ def _frame(rows: Rows) -> pd.DataFrame:
     return rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(list(rows))
 
 
-def _axes(ax: Any = None, figsize: tuple[float, float] = (6.0, 4.0), projection: str | None = None):
+def axes_or_new(ax: Any = None, figsize: tuple[float, float] = (6.0, 4.0),
+                projection: str | None = None) -> Any:
+    """``ax``, or the Axes of a new figure of ``figsize`` inches (``projection``: e.g. "3d")."""
     if ax is not None:
         return ax
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=figsize)
     return fig.add_subplot(1, 1, 1, projection=projection)
 
@@ -86,7 +89,7 @@ def heatmap(
     for r in agg:
         i, j = ys.index(r[y]), xs.index(r[x])
         grid[i, j], nans[i, j] = r[S.MEAN], r[S.N_NAN]
-    ax = _axes(ax, figsize=(1.1 * len(xs) + 2.5, 0.8 * len(ys) + 1.8))
+    ax = axes_or_new(ax, figsize=(1.1 * len(xs) + 2.5, 0.8 * len(ys) + 1.8))
     masked = np.ma.masked_invalid(grid)
     im = ax.imshow(masked, cmap=cmap, origin="lower", aspect="auto")
     ax.figure.colorbar(im, ax=ax, label=value)
@@ -107,7 +110,7 @@ def heatmap(
                         else "black")
     if np.isfinite(grid).any():
         i, j = np.unravel_index(np.nanargmin(grid), grid.shape)
-        ax.add_patch(_plt().Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=2))
+        ax.add_patch(pyplot().Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="red", lw=2))
     ax.set_title(f"{value} (mean over seeds)")
     return ax
 
@@ -152,7 +155,7 @@ def error_curves(
     else:
         agg = aggregate(table, (*group, x), value, flag=flag, confidence=confidence,
                         n_resamples=n_resamples, seed=seed).to_dict("records")
-    ax = _axes(ax)
+    ax = axes_or_new(ax)
     lines: dict[tuple, list[dict]] = {}
     for r in agg:
         lines.setdefault(tuple(r[g] for g in group), []).append(r)
@@ -192,6 +195,25 @@ def error_vs_num_demos(rows: Rows, value: str = S.FINAL_DIST,
     return error_curves(rows, S.NUM_DEMOS, value, group, **kwargs)
 
 
+def comparison_bars(rows: Rows, ax: Any = None) -> Any:
+    """The quickstart's comparison: the final distance to the goal (cm, mean with its 95%
+    bootstrap CI) per policy head (``config``) and noise level, one bar each, from aggregate rows
+    (dexjax.schema.AGGREGATE_TABLE)."""
+    frame = _frame(rows)
+    require(frame, S.CONFIG, S.NOISE, S.FINAL_DIST, S.FINAL_DIST_LO, S.FINAL_DIST_HI)
+    ax = axes_or_new(ax, figsize=(6.0, 3.5))
+    mean = frame[S.FINAL_DIST].to_numpy(float) * 100
+    lo = frame[S.FINAL_DIST_LO].to_numpy(float) * 100
+    hi = frame[S.FINAL_DIST_HI].to_numpy(float) * 100
+    labels = [f"{c}\nnoise {n:g}" for c, n in zip(frame[S.CONFIG], frame[S.NOISE])]
+    ax.bar(labels, mean, yerr=[mean - lo, hi - mean], capsize=4,
+           color=["C0" if c == "latent" else "C1" for c in frame[S.CONFIG]])
+    ax.set_ylabel("final distance to goal (cm)")
+    ax.set_title("latent vs direct policy, 95% bootstrap CI")
+    ax.figure.tight_layout()
+    return ax
+
+
 def training_curves(
     rows: Rows,
     x: str = S.STEP,
@@ -212,7 +234,7 @@ def training_curves(
     if not present:
         raise KeyError(f"{where(table)} has none of the columns {list(ys)}; it has "
                        f"{list(table.columns)}")
-    ax = _axes(ax)
+    ax = axes_or_new(ax)
     xs = table[x].to_numpy(float)
     for c in present:
         v = table[c].to_numpy(float)
@@ -250,10 +272,10 @@ def latent_pca_path(
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[1] < 2 or path.shape[0] < 2:
         raise ValueError(f"path has shape {path.shape}: expected [T >= 2, >= 2] projected latents")
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.collections import LineCollection
 
-    ax = _axes(ax, figsize=(5.0, 4.5))
+    ax = axes_or_new(ax, figsize=(5.0, 4.5))
     if background is not None:
         bg = np.asarray(background, dtype=float)
         if bg.ndim != 2 or bg.shape[1] < 2:
@@ -297,7 +319,7 @@ def chained_reconstruction(
     if actions.shape != chained.shape or actions.ndim != 2:
         raise ValueError(f"actions {actions.shape} and chained {chained.shape}: expected two "
                          "[T, A] of the same shape")
-    ax = _axes(ax, figsize=(7.0, 3.5))
+    ax = axes_or_new(ax, figsize=(7.0, 3.5))
     t = np.arange(len(actions)) / fps
     for j in joints:
         name = HAND_JOINTS[j] if j < len(HAND_JOINTS) else f"action {j}"
@@ -308,95 +330,6 @@ def chained_reconstruction(
     ax.set_title("input (solid) vs chained reconstruction (dashed)")
     ax.legend(fontsize=8)
     return ax
-
-
-def _bones() -> list[tuple[int, int]]:
-    from dexjax.spaces import FINGER_KEYPOINTS
-
-    bones = []
-    for chain in FINGER_KEYPOINTS.values():
-        bones.append((0, chain[0]))
-        bones.extend(itertools.pairwise(chain))
-    return bones
-
-
-def retarget_overlay(
-    human: np.ndarray,
-    robot: np.ndarray,
-    *,
-    ax: Any = None,
-    plane: str | None = None,
-    title: str | None = None,
-    labels: tuple[str, str] = ("human (scaled)", "robot"),
-) -> Any:
-    """Human and robot hand skeletons of one frame drawn over each other.
-
-    Args:
-      human: [21, 3] metres, keypoints in ``dexjax.spaces.KEYPOINTS`` order, in the frame the
-        retargeter matches (the robot palm frame, after its scaling).
-      robot: [21, 3] metres, the robot's keypoints (forward kinematics of the retargeted joints).
-      ax: an Axes; a 3-D one draws in 3-D, a 2-D one needs ``plane``.
-      plane: ``"xy"``, ``"xz"`` or ``"yz"`` to draw a 2-D projection; None draws in 3-D.
-
-    Returns:
-      The Axes.
-    """
-    human, robot = np.asarray(human, dtype=float), np.asarray(robot, dtype=float)
-    for name, k in (("human", human), ("robot", robot)):
-        if k.shape != (21, 3):
-            raise ValueError(f"{name} keypoints have shape {k.shape}: expected (21, 3)")
-    if plane is not None and (len(plane) != 2 or not set(plane) <= set("xyz")):
-        raise ValueError(f"plane={plane!r}: expected one of 'xy', 'xz', 'yz' or None")
-    dims = [("xyz".index(c)) for c in plane] if plane else [0, 1, 2]
-    ax = _axes(ax, figsize=(4.5, 4.5), projection=None if plane else "3d")
-    for pts, label, style in ((human, labels[0], {"color": "tab:blue", "ls": "--"}),
-                              (robot, labels[1], {"color": "tab:orange", "ls": "-"})):
-        for n, (a, b) in enumerate(_bones()):
-            seg = pts[[a, b]][:, dims]
-            ax.plot(*seg.T, lw=1.5, label=label if n == 0 else None, **style)
-        ax.scatter(*pts[:, dims].T, s=8, color=style["color"])
-    from dexjax.spaces import FINGERTIPS
-
-    for t in FINGERTIPS:
-        seg = np.stack([human[t], robot[t]])[:, dims]
-        ax.plot(*seg.T, color="red", lw=0.8)
-    ax.set_xlabel(f"{'xyz'[dims[0]]} (m)")
-    ax.set_ylabel(f"{'xyz'[dims[1]]} (m)")
-    if not plane:
-        ax.set_zlabel("z (m)")
-        lo, hi = np.vstack([human, robot]).min(0), np.vstack([human, robot]).max(0)
-        c, r = (lo + hi) / 2, (hi - lo).max() / 2 + 1e-3
-        ax.set_xlim(c[0] - r, c[0] + r)
-        ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-    else:
-        ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    return ax
-
-
-def retarget_overlays(human: np.ndarray, robot: np.ndarray, frames: Sequence[int],
-                      plane: str | None = None) -> Any:
-    """``retarget_overlay`` for several frames side by side. human, robot: [T, 21, 3] metres.
-
-    Returns:
-      The Figure.
-    """
-    human, robot = np.asarray(human), np.asarray(robot)
-    if human.shape != robot.shape or human.ndim != 3:
-        raise ValueError(f"human {human.shape} and robot {robot.shape}: expected two [T, 21, 3]")
-    bad = [f for f in frames if not 0 <= f < len(human)]
-    if bad:
-        raise ValueError(f"frames {bad} are outside 0..{len(human) - 1}")
-    plt = _plt()
-    fig = plt.figure(figsize=(4.0 * len(frames), 4.0))
-    for i, f in enumerate(frames):
-        ax = fig.add_subplot(1, len(frames), i + 1, projection=None if plane else "3d")
-        retarget_overlay(human[f], robot[f], ax=ax, plane=plane, title=f"frame {f}")
-    fig.tight_layout()
-    return fig
 
 
 def frame_strip(
@@ -429,7 +362,7 @@ def frame_strip(
     (k_cols,) = n_cols
     if titles is not None and len(titles) != k_cols:
         raise ValueError(f"{len(titles)} titles for {k_cols} frames")
-    plt = _plt()
+    plt = pyplot()
     first = next(iter(arrays.values()))
     aspect = first.shape[1] / first.shape[2]
     fig, axes = plt.subplots(len(arrays), k_cols, squeeze=False,
