@@ -10,7 +10,7 @@ checkpoint it consumed (``stage_inputs``), from the run that did the stage; a st
 recorded inputs have changed since is not reused (``check_unchanged``: a clear error instead).
 
 Scales (dexjax.presets): "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core
-CPU, 14-16 minutes), "paper" (the paper's sizes; for one GPU).
+CPU, about 15 minutes), "paper" (the paper's sizes; for one GPU).
 """
 
 from __future__ import annotations
