@@ -16,9 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dexjax.data.windows import gather_windows
+from dexjax.data.containers import Trajectory, load
+from dexjax.data.resample import resample_actions
+from dexjax.data.windows import gather_chunks, gather_windows
 from dexjax.models.vae import VAEConfig, decode_fn, encode_fn
-from dexjax.results import savefig
+from dexjax.results import ResultsDir, savefig
+from dexjax.spaces import chunk_to_world
+from dexjax.train.metrics import action_errors
+from dexjax.train.vae_checkpoint import load_vae
 
 
 def _windows(x: jax.Array, n: int) -> jax.Array:
@@ -32,8 +37,6 @@ def sequence_chunks(cfg: VAEConfig, actions: jax.Array) -> tuple[jax.Array, jax.
     """Every chunk (stride 1) of a sequence of actions [T, A] (physical, world) in the VAE's
     chunk_frame, each anchored on the frame before it (the first on the first frame itself):
     (chunks [W, N, A] physical, in their frame; anchors [W, A]), W = T - N + 1."""
-    from dexjax.data.windows import gather_chunks
-
     padded = jnp.concatenate([actions[:1], actions], axis=0)
     starts = jnp.arange(actions.shape[0] - cfg.chunk_len + 1)
     return gather_chunks(padded, starts, cfg.chunk_len, cfg.chunk_frame), padded[starts]
@@ -186,9 +189,6 @@ def analyze_actions(
     of ``action_errors``), and the scalars joint_rad, wrist_mm, rot_deg (means over frames),
     roughness of the latent path, and pca_ratio (explained variance ratios).
     """
-    from dexjax.spaces import chunk_to_world
-    from dexjax.train.metrics import action_errors
-
     chunks, anchors = sequence_chunks(cfg, jnp.asarray(actions, jnp.float32))
     x = (chunks - mean) / std
     latents = np.asarray(sliding_latents(params, cfg, x))
@@ -215,16 +215,10 @@ def analyze_trajectory(
     The trajectory is resampled to 30 fps if needed. With ``hand_only`` (a sequence without wrist
     motion) only the joint error is reported. Writes figures/latent.png and summary.json.
     """
-    from dexjax.data.containers import Trajectory, load
-    from dexjax.results import ResultsDir
-    from dexjax.train.vae_checkpoint import load_vae
-
     cfg, params, mean, std, _, _ = load_vae(vae_dir)
     traj = load(trajectory, expect=Trajectory)
     actions = np.asarray(traj.actions, np.float32)
     if abs(traj.fps - 30.0) > 1e-6:
-        from dexjax.data.resample import resample_actions
-
         actions = np.asarray(resample_actions(actions, traj.fps, 30.0), np.float32)
     if np.isnan(actions).any():
         raise ValueError(f"{trajectory}: {int(np.isnan(actions).any(-1).sum())} frames hold NaN")

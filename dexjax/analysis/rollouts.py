@@ -21,10 +21,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from dexjax import schema as S
 from dexjax.analysis.results import Results, Run
+from dexjax.configs import from_dict
+from dexjax.data.containers import Demo, load
+from dexjax.sim.cenv import CEnv
+from dexjax.sim.demos import read_index
+from dexjax.sim.render import RenderConfig, render_rgb
+from dexjax.sim.task import EnvConfig, load_task_mjmodel
+from dexjax.spaces import OBJ_POS
 
 
 @dataclass
@@ -92,9 +100,6 @@ def _env_config(data: Any) -> Any:
     """The EnvConfig an evaluation run saved in its config.json ("env"), or None."""
     if not isinstance(data, dict):
         return None
-    from dexjax.configs import from_dict
-    from dexjax.sim.task import EnvConfig
-
     return from_dict(EnvConfig, data)
 
 
@@ -130,10 +135,6 @@ def demo_rollouts(run: Run) -> list[Rollout]:
     """The demonstrations of a demos run (``dexjax.sim.demos`` layout: index.json listing each
     demo's file, passed and success) as rollouts to replay: executed actions, the cube's start
     from the first object pose, the first action as start, and the dataset's task config."""
-    from dexjax.data.containers import Demo, load
-    from dexjax.sim.demos import read_index
-    from dexjax.spaces import OBJ_POS
-
     index = read_index(run.path)
     env_cfg = _env_config(index.get("task"))
     out = []
@@ -174,9 +175,6 @@ def rollout_qpos(rollout: Rollout, steps: Sequence[int], env_cfg: Any = None) ->
         raise ValueError(f"steps {steps.tolist()} outside 0..{rollout.num_steps - 1}")
     if rollout.qpos is not None:
         return rollout.qpos[steps]
-    from dexjax.sim.cenv import CEnv
-    from dexjax.sim.task import EnvConfig
-
     env_cfg = env_cfg if env_cfg is not None else rollout.env_cfg
     env = CEnv(env_cfg if env_cfg is not None else EnvConfig())
     env.reset(int(rollout.meta.get(S.SEED, 0) or 0), cube_pos=rollout.cube_pos,
@@ -197,11 +195,6 @@ def make_renderer(width: int = 320, height: int = 240, env_cfg: Any = None,
     One frame is drawn here, so a machine without OpenGL fails now (``RenderUnavailable``; set
     MUJOCO_GL=egl or osmesa), not halfway through a strip.
     """
-    import mujoco
-
-    from dexjax.sim.render import RenderConfig, render_rgb
-    from dexjax.sim.task import EnvConfig, load_task_mjmodel
-
     model = load_task_mjmodel(env_cfg if env_cfg is not None else EnvConfig())
     data = mujoco.MjData(model)
     cfg = RenderConfig(camera=camera, width=width, height=height)

@@ -8,8 +8,9 @@ row of a LeRobot dataset's episode).
 
 Frames are drawn with MuJoCo's offscreen renderer (MUJOCO_GL: egl on a GPU machine, osmesa on a
 CPU machine, dexjax.gl), shadows and reflections off (a software renderer draws ~7x faster), the
-caption with OpenCV, and the mp4 (H.264, yuv420p) is encoded by imageio-ffmpeg (an ffmpeg binary in a wheel): the
-optional extra ``dexjax[video]``. Every file is written atomically.
+caption with OpenCV, and the mp4 (H.264, yuv420p) is encoded by imageio-ffmpeg (an ffmpeg binary
+in a wheel): the optional extra ``dexjax[video]``, imported only where a video is written. Every
+file is written atomically.
 """
 
 from __future__ import annotations
@@ -22,10 +23,16 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
+import mujoco
 import numpy as np
 
 from dexjax import schema as S
+from dexjax.analysis.rollouts import load_rollout
+from dexjax.hand.model import load_scene_mjmodel
 from dexjax.results import atomic_path
+from dexjax.sim.cenv import CEnv
+from dexjax.sim.render import RenderUnavailable, gl_backend_in_use
 
 INSTALL_VIDEO = "pip install 'dexjax[video]' (imageio-ffmpeg)"
 INSTALL_GL = ("apt-get install libosmesa6 and set MUJOCO_GL=osmesa (CPU), or MUJOCO_GL=egl on an "
@@ -81,9 +88,6 @@ def check_video_writer() -> None:
 def video_unavailable(cfg: VideoConfig = VideoConfig()) -> str | None:
     """Why no video can be made here, in one line (what to install), or None when one can: the
     mp4 writer imports and an offscreen OpenGL context of cfg's size opens on the scene."""
-    from dexjax.hand.model import load_scene_mjmodel
-    from dexjax.sim.render import RenderUnavailable
-
     try:
         check_video_writer()
         FrameRenderer(load_scene_mjmodel(), cfg).close()
@@ -101,10 +105,6 @@ class FrameRenderer:
     """
 
     def __init__(self, model, cfg: VideoConfig = VideoConfig()):
-        import mujoco
-
-        from dexjax.sim.render import RenderUnavailable, gl_backend_in_use
-
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cfg.camera) < 0:
             names = [model.camera(i).name for i in range(model.ncam)]
             raise ValueError(f"VideoConfig.camera is {cfg.camera!r}; expected one of {names}")
@@ -118,8 +118,6 @@ class FrameRenderer:
                 f"{reason}); {INSTALL_GL}") from e
 
     def __call__(self, data) -> np.ndarray:
-        import mujoco
-
         self._renderer.update_scene(data, camera=self.cfg.camera)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
             self._renderer.scene.flags[flag] = False
@@ -181,8 +179,6 @@ def episode_caption(label: str, outcome: dict[str, Any], head: str | None = None
 def draw_caption(frame: np.ndarray, text: str) -> np.ndarray:
     """A copy of ``frame`` [H, W, 3] uint8 with ``text`` in white on a dark band along its
     bottom, the font shrunk until the line fits the width."""
-    import cv2
-
     frame = np.array(frame, dtype=np.uint8, copy=True)
     if frame.ndim != 3 or frame.shape[2] != 3:
         raise ValueError(f"frame has shape {frame.shape}; expected [H, W, 3]")
@@ -284,8 +280,6 @@ def rollout_videos(rollouts: Sequence, out_dir: str | Path,
 
     Raises dexjax.sim.render.RenderUnavailable (one line: what to install) where no offscreen
     OpenGL context opens, RuntimeError where the mp4 writer is missing."""
-    from dexjax.sim.cenv import CEnv
-
     check_video_writer()
     paths, envs = [], {}
     for r in rollouts:
@@ -300,8 +294,6 @@ def rollout_videos(rollouts: Sequence, out_dir: str | Path,
 def evaluation_rollouts(run_dir: str | Path, config: str, env_cfg: Any = None) -> list:
     """The episodes an evaluation kept, ``<run_dir>/rollouts/<config>_ep<i>.npz``, in episode
     order, each labelled ``episode <i>`` with the task ``env_cfg``."""
-    from dexjax.analysis.rollouts import load_rollout
-
     found = []
     for p in Path(run_dir, "rollouts").glob(f"{config}_ep*.npz"):
         r = load_rollout(p)
