@@ -121,11 +121,11 @@ def _steps(env_cfg, eval_cfg: EvalConfig) -> int:
     return eval_cfg.num_steps or env_cfg.episode_len
 
 
-def mjx_episode_fn(policy, env_cfg, m, num_steps: int, real_robot: bool = False,
-                   blend: str = "none") -> Callable:
+def mjx_episode_fn(policy, env_cfg, m, num_steps: int, real_robot: bool, blend: str) -> Callable:
     """episode(arrays, key, noise_scale=None) -> metrics of one closed-loop MJX episode, arrays =
     (params, norm, decoder_params) of a policy shaped like ``policy``; ``noise_scale`` (a scalar
-    or [3] per noise component, dexjax.sim.noise) replaces the task's when given."""
+    or [3] per noise component, dexjax.sim.noise) replaces the task's when given. ``blend``
+    (dexjax.evaluate.rollout.BLENDS) has no default: every caller passes its EvalConfig's."""
     from dexjax.sim import env as senv
 
     def episode(arrays, key, noise_scale=None):

@@ -84,12 +84,13 @@ def make_level_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callab
     """episodes(policy, keys [B], scales [B, 3]) -> per-episode metrics dict of [B] numpy arrays:
     dexjax.evaluate.backends.make_mjx_episodes with each episode's noise factors (COMPONENTS
     order) an input instead of ``env_cfg.noise_scale``; one compiled program over the batch,
-    spread over every visible device. ``eval_cfg.noise`` is not used."""
+    spread over every visible device. ``eval_cfg.noise`` is not used; its blend is, as by every
+    other evaluation."""
     from dexjax.sim import env as senv  # MJX: imported when used, as in backends
 
     m = senv.make_mjx_model(env_cfg) if m is None else m
     episode = mjx_episode_fn(policy, env_cfg, m, eval_cfg.num_steps or env_cfg.episode_len,
-                             eval_cfg.real_robot)
+                             eval_cfg.real_robot, eval_cfg.blend)
     run = make_sharded(episode, num_shared=1)
     return lambda pol, keys, scales, timings=None: run(
         ((pol.params, pol.norm, pol.decoder_params),), (np.asarray(keys), np.asarray(scales)),
