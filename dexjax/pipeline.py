@@ -21,11 +21,10 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from dexjax import schema as S
-from dexjax.analysis.plots import comparison_bars
+from dexjax.analysis.plots import comparison_bars, pyplot
 from dexjax.configs import save_json, to_dict
 from dexjax.data.containers import HandMotion, save
 from dexjax.data.workspace import WorkspaceConfig
@@ -225,7 +224,7 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     ev.write_table(S.AGGREGATE_TABLE.name, agg)
     ax = comparison_bars(agg)
     savefig(ax.figure, ev.figure_path("comparison"), dpi=120)
-    plt.close(ax.figure)
+    pyplot().close(ax.figure)
     root.write_summary({**timings, "total_s": sum(timings.values()),  # each stage's own run
                         "inputs": inputs})
     log("\n" + format_table(agg))

@@ -265,7 +265,8 @@ def test_comparison_bars_heights_and_error_bars(plt):
     from dexjax.analysis import plots
 
     agg = [{"config": h, "noise": n, "final_dist_m": d, "final_dist_m_lo": d - 0.01,
-            "final_dist_m_hi": d + 0.02} for h, n, d in (("latent", 0.0, 0.05), ("direct", 1.0, 0.12))]
+            "final_dist_m_hi": d + 0.02}
+           for h, n, d in (("latent", 0.0, 0.05), ("direct", 1.0, 0.12))]
     ax = plots.comparison_bars(agg)
     np.testing.assert_allclose([p.get_height() for p in ax.patches], [5.0, 12.0])
     (lines,) = [c for c in ax.collections if len(c.get_segments())]

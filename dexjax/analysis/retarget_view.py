@@ -30,7 +30,6 @@ from dexjax.spaces import FINGER_KEYPOINTS, FINGERS, FINGERTIPS, HAND
 def find_trajectory(run_path) -> Path | None:
     """The first ``*.npz`` in a retarget run's folder (not below checkpoints/) that loads as a
     ``Trajectory`` with ``targets`` in its extras, or None."""
-
     for p in sorted(Path(run_path).rglob("*.npz")):
         if "checkpoints" in p.parts:
             continue
