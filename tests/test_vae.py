@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import norm
 
 from dexjax.models.vae import (
+    LSTM,
     ChunkVAE,
     VAEConfig,
     decode_fn,
@@ -71,6 +73,30 @@ def write_smooth_prior(
 @pytest.fixture(scope="module")
 def tiny_params():
     return jax.jit(init_params, static_argnums=0)(TINY, jax.random.PRNGKey(0))
+
+
+@pytest.mark.parametrize("constant_input", [False, True])
+def test_lstm_equals_flax_rnn(constant_input):
+    """The hoisted-projection LSTM against flax's own nn.RNN(OptimizedLSTMCell): the same
+    parameter tree and values from the same init key, and the same outputs and final carry (with
+    a constant input fed at every step as flax's broadcast sequence, as the decoder does)."""
+    hidden, steps, n_in, b = 16, 7, 5, 3
+    k_init, k_x, k_c = jax.random.split(jax.random.PRNGKey(3), 3)
+    x = jax.random.normal(k_x, (b, n_in) if constant_input else (b, steps, n_in))
+    seq = jnp.broadcast_to(x[:, None], (b, steps, n_in)) if constant_input else x
+    carry = tuple(jax.random.normal(k, (b, hidden)) for k in jax.random.split(k_c))
+    flax_rnn = nn.RNN(nn.OptimizedLSTMCell(hidden), return_carry=True)
+    ref_params = flax_rnn.init(k_init, seq, initial_carry=carry)
+    ours = LSTM(hidden)
+    params = ours.init(k_init, x, steps, carry)
+    assert jax.tree.structure(params) == jax.tree.structure(ref_params)
+    for a, r in zip(jax.tree.leaves(params), jax.tree.leaves(ref_params)):
+        np.testing.assert_array_equal(a, r)
+    (c_ref, h_ref), out_ref = flax_rnn.apply(ref_params, seq, initial_carry=carry)
+    (c, h), out = ours.apply(params, x, steps, carry)
+    np.testing.assert_allclose(out, out_ref, atol=1e-6)
+    np.testing.assert_allclose(c, c_ref, atol=1e-6)
+    np.testing.assert_allclose(h, h_ref, atol=1e-6)
 
 
 def test_config_validation():

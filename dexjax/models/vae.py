@@ -26,6 +26,7 @@ from collections.abc import Callable
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from flax.linen.recurrent import DenseParams
 
 from dexjax import schema as S
 from dexjax.configs import check_positive_ints
@@ -90,6 +91,91 @@ class MLP(nn.Module):
         return x
 
 
+GATES = ("i", "f", "g", "o")
+"""The LSTM's gates in the order their kernels are concatenated (flax's OptimizedLSTMCell)."""
+
+
+class _LSTMParams(nn.Module):
+    """The parameters of flax's ``OptimizedLSTMCell`` (same names, shapes and initialisers, so the
+    same init key gives the same values and checkpoints load either way), concatenated over the
+    gates: ``(n_in) -> (w_in [n_in, 4 H], w_rec [H, 4 H], bias [4 H])``."""
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, n_in: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+        x = jnp.zeros((1, n_in), jnp.float32)
+        h = jnp.zeros((1, self.hidden), jnp.float32)
+        w_in, w_rec, bias = [], [], []
+        init = nn.initializers
+        for gate in GATES:
+            k, _ = DenseParams(
+                self.hidden, use_bias=False, kernel_init=init.lecun_normal(), name=f"i{gate}"
+            )(x)
+            kh, b = DenseParams(
+                self.hidden, kernel_init=init.orthogonal(), bias_init=init.zeros_init(),
+                name=f"h{gate}",
+            )(h)
+            w_in.append(k)
+            w_rec.append(kh)
+            bias.append(b)
+        return (jnp.concatenate(w_in, -1), jnp.concatenate(w_rec, -1), jnp.concatenate(bias, -1))
+
+
+def lstm_scan(
+    x_proj: jax.Array, w_rec: jax.Array, carry: tuple[jax.Array, jax.Array], steps: int
+) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+    """The LSTM recurrence over ``steps`` steps, its input projection already done.
+
+    Args:
+        x_proj: [B, steps, 4 H] the inputs times the input kernel plus the bias (gates i, f, g, o),
+            or [B, 4 H] when every step gets the same input.
+        w_rec: [H, 4 H] the recurrent kernel. carry: (c [B, H], h [B, H]).
+    Returns: ((c, h) after the last step, h of every step [B, steps, H]).
+
+    The scan is unrolled: every step one matmul [B, H] x [H, 4 H] and elementwise gates, with no
+    loop around them (on a GPU a loop costs a device-to-host sync per step).
+    """
+
+    def step(carry, x_t):
+        c, h = carry
+        gates = h @ w_rec + (x_proj if x_t is None else x_t)
+        i, f, g, o = jnp.split(gates, 4, axis=-1)
+        c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+        h = jax.nn.sigmoid(o) * jnp.tanh(c)
+        return (c, h), h
+
+    xs = None if x_proj.ndim == 2 else jnp.swapaxes(x_proj, 0, 1)
+    carry, hs = jax.lax.scan(step, carry, xs, length=steps, unroll=True)
+    return carry, jnp.swapaxes(hs, 0, 1)
+
+
+class LSTM(nn.Module):
+    """One LSTM layer, numerically flax's ``nn.RNN(nn.OptimizedLSTMCell(hidden))`` (its parameter
+    tree under ``cell``) with the input projection of all steps done in one matmul before the
+    recurrence (as cuDNN does) rather than once per step, and once for all steps when every step
+    gets the same input (the VAE decoder)."""
+
+    hidden: int
+
+    def __call__(
+        self,
+        inputs: jax.Array,
+        steps: int,
+        initial_carry: tuple[jax.Array, jax.Array] | None = None,
+    ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+        """inputs: [B, steps, I], or [B, I] fed at every step; initial_carry: (c, h) [B, H]
+        (default zeros) -> ((c, h) [B, H] after the last step, outputs h [B, steps, H])."""
+        w_in, w_rec, bias = self.cell(inputs.shape[-1])
+        if initial_carry is None:
+            zeros = jnp.zeros((inputs.shape[0], self.hidden), inputs.dtype)
+            initial_carry = (zeros, zeros)
+        return lstm_scan(inputs @ w_in + bias, w_rec, initial_carry, steps)
+
+    def setup(self):
+        self.cell = _LSTMParams(self.hidden)
+
+
 class ChunkVAE(nn.Module):
     """LSTM VAE of action chunks; see the module docstring. Modules take a batch [B, ...]."""
 
@@ -97,15 +183,15 @@ class ChunkVAE(nn.Module):
 
     def setup(self):
         c = self.cfg
-        self.encoder_lstm = nn.RNN(nn.OptimizedLSTMCell(c.hidden), return_carry=True)
+        self.encoder_lstm = LSTM(c.hidden)
         self.posterior = MLP((*c.mlp, 2 * c.latent_dim))
         self.to_hidden = MLP((*c.mlp, c.hidden))
-        self.decoder_lstm = nn.RNN(nn.OptimizedLSTMCell(c.hidden))
+        self.decoder_lstm = LSTM(c.hidden)
         self.readout = nn.Dense(c.action_dim)
 
     def encode(self, tau: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """tau: [B, N, A] normalised -> (mean [B, D], logvar [B, D], h [B, H] in (-1, 1))."""
-        (_, h_last), _ = self.encoder_lstm(tau)
+        (_, h_last), _ = self.encoder_lstm(tau, tau.shape[1])
         h = jnp.tanh(h_last)
         stats = self.posterior(h)
         mean, logvar = jnp.split(stats, 2, axis=-1)
@@ -114,11 +200,8 @@ class ChunkVAE(nn.Module):
     def decode_hidden(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
         """z: [B, D] -> (h_hat [B, H], tau_hat [B, N, A] normalised)."""
         h_hat = jnp.tanh(self.to_hidden(z))
-        inputs = jnp.broadcast_to(
-            h_hat[:, None, :], (z.shape[0], self.cfg.chunk_len, h_hat.shape[-1])
-        )
-        carry = (jnp.zeros_like(h_hat), h_hat)  # flax LSTM carry order: (c, h)
-        out = self.decoder_lstm(inputs, initial_carry=carry)
+        carry = (jnp.zeros_like(h_hat), h_hat)  # (c, h)
+        _, out = self.decoder_lstm(h_hat, self.cfg.chunk_len, initial_carry=carry)
         return h_hat, self.readout(jnp.tanh(out))
 
     def decode(self, z: jax.Array) -> jax.Array:
