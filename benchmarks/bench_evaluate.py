@@ -20,7 +20,8 @@ not depend on them).
   (dexjax.evaluate.backends.c_seed), so the pool's episodes are draws of the same conditions,
   not the sequential run's episodes.
 Accuracy: each backend's mean final distance and success rate (the same task and noise; with
-random weights a sanity check, not a comparison of policies).
+random weights a sanity check, not a comparison of policies). ``--physics`` sets EnvConfig's physics
+fields (benchmarks/common.physics_config) for every backend alike.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import jax
 import numpy as np
-from common import print_result, random_policy
+from common import physics_config, print_result, random_policy
 
 from dexjax import schema as S
 from dexjax.evaluate.backends import (
@@ -144,16 +145,18 @@ def main() -> None:
     p.add_argument("--noise", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--skip-mjx", action="store_true")
+    p.add_argument("--physics", default="default",
+                   help="EnvConfig physics settings for every backend, e.g. iterations=2")
     args = p.parse_args()
     workers = args.pool_workers or os.cpu_count()
     pool_episodes = args.pool_episodes or 2 * workers
 
     policy = build_policy(args.head, args.paper)
-    env_cfg = EnvConfig(episode_len=args.steps)
+    env_cfg = physics_config(args.physics, EnvConfig(episode_len=args.steps))
     print(
         f"device: {jax.devices()[0]} ({jax.default_backend()}), {os.cpu_count()} CPU cores; head "
         f"{args.head}, {'paper' if args.paper else 'default'} sizes, {args.steps} steps/episode, "
-        f"noise {args.noise}"
+        f"noise {args.noise}, physics {args.physics}"
     )
     rows = {}  # name -> (episode rows, seconds, compile s)
     if not args.skip_mjx:
@@ -207,6 +210,7 @@ def main() -> None:
             "head": args.head,
             "sizes": "paper (PolicyConfig.paper, VAE hidden 256)" if args.paper else "default",
             "noise": args.noise,
+            "physics": args.physics,
             "pool_workers": workers,
             "pool_plan_device": "cpu, 1 XLA thread per process",
             "sequential_plan_device": jax.default_backend(),

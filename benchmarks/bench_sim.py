@@ -7,7 +7,8 @@ from frame 40 (the end of the reach: the fingers then enter the handle, close an
 counts include finger-handle and cube-table contacts). One control step (1/30 s) is
 EnvConfig.substeps physics steps; rates are in physics steps/s (worlds x physics steps / s).
 Accuracy: the final cube positions of the first worlds of the largest MJX batch against C
-MuJoCo replaying the same actions.
+MuJoCo replaying the same actions. ``--physics`` (e.g. "iterations=2,ls_iterations=4", the
+settings benchmarks/mjx_settings.py keeps) sets EnvConfig's physics fields for every backend alike.
 
 The MJX programs of all batch sizes are compiled concurrently, one thread each (XLA compiles
 outside the GIL), each as soon as it is traced, then timed one after the other (best of
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_result
+from common import physics_config, print_result
 
 
 def compile_parallel(lowered: Iterable) -> list[tuple[object, float]]:
@@ -81,8 +82,10 @@ def _cubes(n: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([rng.uniform(lo, hi, (n, 2)), np.full((n, 1), env.cube_rest[2])], 1)
 
 
-def bench_mjx(batches: list[int], steps: int, repeats: int) -> tuple[dict, np.ndarray, tuple]:
-    """MJX rollouts of ``steps`` control steps at each batch size.
+def bench_mjx(cfg, batches: list[int], steps: int, repeats: int) -> tuple[dict, np.ndarray,
+                                                                           tuple]:
+    """MJX rollouts of ``steps`` control steps at each batch size, physics settings ``cfg``
+    (EnvConfig).
 
     Returns:
         ({batch: (physics steps/s, compile s)}, final cube positions [B_max, 3] of the largest
@@ -93,7 +96,6 @@ def bench_mjx(batches: list[int], steps: int, repeats: int) -> tuple[dict, np.nd
 
     from dexjax.sim import env as E
 
-    cfg = E.EnvConfig()
     m = E.make_mjx_model(cfg)
     top = max(batches)
     cubes = _cubes(top)
@@ -126,15 +128,15 @@ def bench_mjx(batches: list[int], steps: int, repeats: int) -> tuple[dict, np.nd
 
 
 def _c_worker(args) -> tuple[int, np.ndarray]:
-    """Replay episodes (cubes [n, 3], actions [n, T, 25]) on C MuJoCo from each first action.
+    """Replay episodes (EnvConfig, cubes [n, 3], actions [n, T, 25]) on C MuJoCo from each first
+    action.
 
     Returns:
         (physics steps done, final cube positions [n, 3])."""
-    cubes, acts = args
+    cfg, cubes, acts = args
     from dexjax.sim.cenv import CEnv
-    from dexjax.sim.task import EnvConfig
 
-    env = CEnv(EnvConfig())
+    env = CEnv(cfg)
     n, final = 0, []
     for c, a in zip(cubes, acts):
         env.replay(a, cube_pos=c, start=a[0])
@@ -143,28 +145,28 @@ def _c_worker(args) -> tuple[int, np.ndarray]:
     return n, np.asarray(final).reshape(-1, 3)
 
 
-def bench_c(episodes: int, steps: int) -> float:
-    """Physics steps/s of one C MuJoCo process (this one)."""
+def bench_c(cfg, episodes: int, steps: int) -> float:
+    """Physics steps/s of one C MuJoCo process (this one), physics settings ``cfg``."""
     cubes = _cubes(episodes)
     acts = _grasp_actions(cubes, steps).astype(np.float64)
     t0 = time.perf_counter()
-    n, _ = _c_worker((cubes, acts))
+    n, _ = _c_worker((cfg, cubes, acts))
     return n / (time.perf_counter() - t0)
 
 
-def bench_c_pool(episodes_per_worker: int, steps: int, workers: int) -> float:
+def bench_c_pool(cfg, episodes_per_worker: int, steps: int, workers: int) -> float:
     """Physics steps/s of ``workers`` C MuJoCo processes (spawned), each replaying its own
     episodes; process start and imports are done by a warm-up map before the clock starts."""
     cubes = _cubes(episodes_per_worker * workers)
     acts = _grasp_actions(cubes, steps).astype(np.float64)
-    chunks = [(cubes[i::workers], acts[i::workers]) for i in range(workers)]
+    chunks = [(cfg, cubes[i::workers], acts[i::workers]) for i in range(workers)]
     # The workers run C MuJoCo only: keep their JAX (imported with dexjax) off the GPU, which the
     # parent holds.
     saved = os.environ.get("JAX_PLATFORMS")
     os.environ["JAX_PLATFORMS"] = "cpu"
     try:
         with mp.get_context("spawn").Pool(workers) as pool:
-            pool.map(_c_worker, [(c[:1], a[:1, :2]) for c, a in chunks])  # warm-up
+            pool.map(_c_worker, [(cfg, c[:1], a[:1, :2]) for _, c, a in chunks])  # warm-up
             t0 = time.perf_counter()
             n = sum(k for k, _ in pool.map(_c_worker, chunks))
             return n / (time.perf_counter() - t0)
@@ -189,24 +191,27 @@ def main(argv=None) -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count(), help="C pool processes")
     p.add_argument("--check-worlds", type=int, default=4,
                    help="worlds of the largest MJX batch replayed in C MuJoCo for accuracy")
+    p.add_argument("--physics", default="default",
+                   help="EnvConfig physics settings for every backend, e.g. iterations=2")
     args = p.parse_args(argv)
     if min(args.batch_sizes) < 1 or args.steps < 1 or args.workers < 1:
         raise ValueError(f"batch sizes {args.batch_sizes}, steps {args.steps}, workers "
                          f"{args.workers}; expected each >= 1")
 
-    from dexjax.sim.task import EnvConfig
-
-    sub = EnvConfig().substeps
+    cfg = physics_config(args.physics)
+    sub = cfg.substeps
     dev = jax.devices()[0]
     print(f"device: {dev.platform} {dev.device_kind}; CPU cores: {os.cpu_count()}; "
-          f"jax {jax.__version__}; {sub} physics steps per control step", flush=True)
-    c1 = bench_c(args.c_episodes, args.c_steps)
-    cp = bench_c_pool(args.c_episodes, args.c_steps, args.workers)
+          f"jax {jax.__version__}; {sub} physics steps per control step; physics "
+          f"{args.physics}", flush=True)
+    c1 = bench_c(cfg, args.c_episodes, args.c_steps)
+    cp = bench_c_pool(cfg, args.c_episodes, args.c_steps, args.workers)
     t0 = time.perf_counter()
-    mjx, final, (cubes, acts) = bench_mjx(sorted(set(args.batch_sizes)), args.steps, args.repeats)
+    mjx, final, (cubes, acts) = bench_mjx(cfg, sorted(set(args.batch_sizes)), args.steps,
+                                          args.repeats)
     mjx_s = time.perf_counter() - t0
     k = min(args.check_worlds, len(final))
-    _, final_c = _c_worker((cubes[:k], acts[:k].astype(np.float64)))
+    _, final_c = _c_worker((cfg, cubes[:k], acts[:k].astype(np.float64)))
     err_mm = 1e3 * np.linalg.norm(final[:k] - final_c, axis=1)
 
     rows = [("C MuJoCo, 1 process", 1, c1, ""),
@@ -225,6 +230,7 @@ def main(argv=None) -> None:
         accuracy={"mjx_vs_c_final_cube_mm_max": float(err_mm.max()), "worlds_checked": k,
                   "note": f"the largest batch after {args.steps} control steps of the grasp"},
         settings={"unit": "physics steps/s", "batch": best_b, "substeps": sub,
+                  "physics": args.physics,
                   "mjx_steps": args.steps, "repeats": args.repeats,
                   "mjx_per_batch": {b: r for b, (r, _) in mjx.items()},
                   "mjx_compile_s": {b: c for b, (_, c) in mjx.items()},

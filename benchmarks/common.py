@@ -16,9 +16,11 @@ the same run), or a string saying why it has no number (e.g. "torch.compile fail
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import typing
 from collections.abc import Mapping
 from typing import Any
 
@@ -26,11 +28,45 @@ import jax
 import numpy as np
 
 from dexjax.models.vae import init_params
+from dexjax.sim.task import EnvConfig
 from dexjax.train.policy_checkpoint import TrainedPolicy
 from dexjax.train.policy_data import Normalizer
 from dexjax.train.policy_loop import init_state
 
-__all__ = ["device_string", "plain", "print_result", "random_policy", "result_line"]
+__all__ = [
+    "PHYSICS_FIELDS", "device_string", "physics_config", "physics_setting", "plain",
+    "print_result", "random_policy", "result_line",
+]  # fmt: skip
+
+PHYSICS_FIELDS = ("substeps", "iterations", "ls_iterations", "solver", "max_geom_pairs",
+                  "max_contact_points")
+"""EnvConfig's physics fields a benchmark may set (``--physics``, mjx_settings.py's variants)."""
+
+
+def physics_setting(item: str, context: str) -> tuple[str, Any]:
+    """"key=value" of one PHYSICS_FIELDS field -> (key, value as the field's type: str for
+    ``solver``, int otherwise). Raises ValueError naming ``context``, the item and what was
+    expected. (EnvConfig validates the value itself.)"""
+    key, sep, value = item.partition("=")
+    if not sep:
+        raise ValueError(f"{context}: {item!r} is not key=value")
+    if key not in PHYSICS_FIELDS:
+        raise ValueError(f"{context}: unknown key {key!r}; expected one of {PHYSICS_FIELDS}")
+    if "str" in str(typing.get_type_hints(EnvConfig)[key]):
+        return key, value
+    try:
+        return key, int(value)
+    except ValueError:
+        raise ValueError(f"{context}: {key}={value!r}; expected an int") from None
+
+
+def physics_config(text: str, base: EnvConfig | None = None) -> EnvConfig:
+    """``base`` (default EnvConfig()) with comma-separated physics settings, e.g.
+    "iterations=2,ls_iterations=4" ("" or "default": unchanged)."""
+    base = EnvConfig() if base is None else base
+    if text in ("", "default"):
+        return base
+    return dataclasses.replace(base, **dict(physics_setting(i, text) for i in text.split(",")))
 
 
 def device_string() -> str:

@@ -41,7 +41,7 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_result
+from common import physics_setting, print_result
 
 from dexjax import schema as S
 from dexjax.hand.model import load_scene_mjmodel
@@ -102,24 +102,16 @@ def parse_variant(text: str) -> Variant:
     ``contacts=<CONTACT_EDITS name>``) -> Variant. Raises ValueError naming a bad key or value."""
     if text == "default":
         return Variant("default")
-    hints = typing.get_type_hints(EnvConfig)
-    allowed = ("substeps", "iterations", "ls_iterations", "solver", "max_geom_pairs",
-               "max_contact_points")
     env, contacts = {}, []
     for item in text.split(","):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"variant {text!r}: {item!r} is not key=value")
-        if key == "contacts":
-            if value not in CONTACT_EDITS:
-                raise ValueError(f"variant {text!r}: contacts={value!r}; expected one of "
-                                 f"{sorted(CONTACT_EDITS)}")
-            contacts.append(value)
-        elif key in allowed:
-            env[key] = value if "str" in str(hints[key]) else int(value)
+        key, _, value = item.partition("=")
+        if key != "contacts":
+            env.update([physics_setting(item, f"variant {text!r}")])
+        elif value not in CONTACT_EDITS:
+            raise ValueError(f"variant {text!r}: contacts={value!r}; expected one of "
+                             f"{sorted(CONTACT_EDITS)}")
         else:
-            raise ValueError(f"variant {text!r}: unknown key {key!r}; expected one of "
-                             f"{allowed + ('contacts',)}")
+            contacts.append(value)
     return Variant(text, tuple(sorted(env.items())), tuple(sorted(set(contacts))))
 
 

@@ -75,3 +75,23 @@ def test_random_policy_needs_a_vae_for_the_latent_head():
 
     with pytest.raises(ValueError, match="VAEConfig"):
         common.random_policy(PolicyTrainConfig(policy=PolicyConfig(head="latent")))
+
+
+def test_physics_config_sets_the_named_fields():
+    from dexjax.sim.task import EnvConfig
+
+    cfg = common.physics_config("iterations=2,ls_iterations=4,solver=CG", EnvConfig(episode_len=7))
+    assert (cfg.iterations, cfg.ls_iterations, cfg.solver) == (2, 4, "CG")
+    assert cfg.episode_len == 7 and cfg.substeps == EnvConfig().substeps
+    assert common.physics_config("default") == EnvConfig()
+
+
+@pytest.mark.parametrize("text, error", [
+    ("iterations", "'iterations' is not key=value"),
+    ("episode_len=3", "unknown key 'episode_len'"),
+    ("iterations=two", "iterations='two'; expected an int"),
+    ("iterations=0", "EnvConfig.iterations"),
+])  # fmt: skip
+def test_bad_physics_settings_are_named(text, error):
+    with pytest.raises(ValueError, match=error):
+        common.physics_config(text)
