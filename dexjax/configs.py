@@ -156,8 +156,17 @@ def add_dataclass_args(
         elif origin is tuple:
             args = [a for a in typing.get_args(tp) if a is not Ellipsis]
             parser.add_argument(flag, type=args[0] if args else str, nargs="+", **kwargs)
-        elif tp in (int, float, str):
-            parser.add_argument(flag, type=tp, choices=choices.get((cls, f.name)), **kwargs)
+        elif _scalar(tp) is not None:  # int, float, str, or one of them | None (None unsettable)
+            parser.add_argument(flag, type=_scalar(tp), choices=choices.get((cls, f.name)),
+                                **kwargs)
+
+
+def _scalar(tp) -> type | None:
+    """int, float or str for a field of that type or that type | None; None otherwise."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        tp = args[0] if len(args) == 1 else None
+    return tp if tp in (int, float, str) else None
 
 
 def _field_default(f: dataclasses.Field) -> Any:

@@ -41,7 +41,7 @@ from dexjax.sim.task import EnvConfig, load_task_mjmodel, start_action, task_ids
 from dexjax.spaces import FINGERS, WRIST_POS, WRIST_ROT6D
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy_config import PolicyTrainConfig
-from dexjax.train.policy_loop import train_policy
+from dexjax.train.policy_loop import train_policies, train_policy
 from dexjax.train.vae_checkpoint import load_vae, vae_finished
 from dexjax.train.vae_loop import train_vae
 
@@ -251,29 +251,45 @@ def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:
         f"converged {conv.mean():.1%}")
 
 
-def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seed: int, epochs: int,
-                       eval_every: int, noise_levels: Sequence[float], out: Path,
-                       demos: list | None = None, log: Callable[[str], None] = print,
-                       **columns) -> list[dict]:
-    """One behaviour-cloning run with closed-loop evaluations every ``eval_every`` epochs (and
-    at the end), at each noise level; returns every episode row with ``epoch``, ``head``,
-    ``train_seed`` and ``columns`` added. The policy checkpoints into ``out`` and its rows go to
-    ``out/episodes.jsonl`` after every evaluation, so an interrupted run resumes with both."""
-    conditions = {f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=seed)
-                  for n in noise_levels}
-    evaluator = EpochEvaluator(prep.env_cfg, conditions, rows_path=out / "episodes.jsonl",
-                               **{S.HEAD: head, S.TRAIN_SEED: seed}, **columns)
-    tcfg = policy_train_config(cfg, head, seed, epochs=epochs, eval_every=eval_every,
+def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: Sequence[int],
+                       epochs: int, eval_every: int, noise_levels: Sequence[float],
+                       outs: Sequence[Path], demos: list | None = None,
+                       log: Callable[[str], None] = print, **columns) -> list[dict]:
+    """Behaviour-cloning runs of ``head``, one per seed, trained together (seeds vmapped:
+    dexjax.train.policy_loop.train_policies), with closed-loop evaluations every ``eval_every``
+    epochs (and at the end), at each noise level; returns every episode row with ``epoch``,
+    ``head``, ``train_seed`` and ``columns`` added. Seed ``seeds[i]`` checkpoints into
+    ``outs[i]`` and its rows go to ``outs[i]/episodes.jsonl`` after every evaluation, so an
+    interrupted run resumes with both; seeds already trained and evaluated there are not trained
+    again."""
+    if len(outs) != len(seeds):
+        raise ValueError(f"{len(outs)} output folders for {len(seeds)} seeds; expected one each")
+    rows, todo = [], []
+    for seed, out in zip(seeds, outs):
+        conditions = {f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=seed)
+                      for n in noise_levels}
+        evaluator = EpochEvaluator(prep.env_cfg, conditions, rows_path=out / "episodes.jsonl",
+                                   **{S.HEAD: head, S.TRAIN_SEED: seed}, **columns)
+        tcfg = policy_train_config(cfg, head, seed, epochs=epochs, eval_every=eval_every,
+                                   checkpoint_every=eval_every)
+        if epochs in evaluator.evaluated_epochs() and _recorded_config(out) == _as_json(tcfg):
+            log(f"{out}: trained and evaluated to epoch {epochs} already (its episodes.jsonl)")
+            rows += evaluator.rows
+        else:
+            save_json(prep.env_cfg, out / TASK_FILE)
+            todo.append((seed, out, evaluator))
+    if not todo:
+        return rows
+    tcfg = policy_train_config(cfg, head, todo[0][0], epochs=epochs, eval_every=eval_every,
                                checkpoint_every=eval_every)
-    if epochs in evaluator.evaluated_epochs() and _recorded_config(out) == _as_json(tcfg):
-        log(f"{out}: trained and evaluated to epoch {epochs} already (its episodes.jsonl)")
-        return evaluator.rows
-    save_json(prep.env_cfg, out / TASK_FILE)
-    fit = train_policy(tcfg, prep.demos if demos is None else demos, prep.vae_dir, out_dir=out,
-                       eval_fn=evaluator, log=log)
-    if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated
-        evaluator(fit.policy, epochs)
-    return evaluator.rows
+    fits = train_policies(tcfg, prep.demos if demos is None else demos, prep.vae_dir,
+                          [seed for seed, _, _ in todo], [out for _, out, _ in todo],
+                          [ev for _, _, ev in todo], log=log)
+    for fit, (_, _, evaluator) in zip(fits, todo):
+        if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated
+            evaluator(fit.policy, epochs)
+        rows += evaluator.rows
+    return rows
 
 
 def _stage_timings(out: Path) -> dict[str, float]:

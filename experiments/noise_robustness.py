@@ -65,9 +65,10 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
                          f"{cfg.num_demos}")
     demos = prep.demos[: cfg.num_demos]
     rows = []
-    for seed, head in shard_jobs([(s, h) for s in cfg.seeds for h in HEADS], shard):
-        rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.eval_every,
-                                   cfg.noise_levels, out / f"policy_{head}_seed{seed}",
+    for head in shard_jobs(HEADS, shard):  # a head's seeds train together (vmapped)
+        rows += train_and_evaluate(cfg.base, prep, head, cfg.seeds, cfg.epochs, cfg.eval_every,
+                                   cfg.noise_levels,
+                                   [out / f"policy_{head}_seed{seed}" for seed in cfg.seeds],
                                    demos=demos, **{S.NUM_DEMOS: cfg.num_demos})
     if shard:
         return None

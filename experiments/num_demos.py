@@ -53,10 +53,11 @@ def run(cfg: NumDemosConfig, out: Path, pipeline: Path | None = None,
         print(f"only {len(prep.demos)} validated demos: skipping num_demos "
               f"{sorted(set(cfg.num_demos) - set(usable))}")
     rows = []
-    jobs = [(k, seed, head) for k in usable for seed in cfg.seeds for head in HEADS]
-    for k, seed, head in shard_jobs(jobs, shard):
-        rows += train_and_evaluate(cfg.base, prep, head, seed, cfg.epochs, cfg.epochs,
-                                   cfg.noise_levels, out / f"policy_{head}_k{k}_seed{seed}",
+    jobs = [(k, head) for k in usable for head in HEADS]  # a job's seeds train together
+    for k, head in shard_jobs(jobs, shard):
+        rows += train_and_evaluate(cfg.base, prep, head, cfg.seeds, cfg.epochs, cfg.epochs,
+                                   cfg.noise_levels,
+                                   [out / f"policy_{head}_k{k}_seed{seed}" for seed in cfg.seeds],
                                    demos=prep.demos[:k], **{S.NUM_DEMOS: k})
     if shard:
         return None

@@ -39,7 +39,8 @@ echo "prepare rc=$? $(date -u +%T)"; tail -5 "$res/logs/prepare.log"
 
 if [ -f "$res/pipeline/vae_cover.json" ]; then
   echo "== $workers workers $(date -u +%T)"
-  half=${NOISE_WORKERS:-$(( workers / 2 > 0 ? workers / 2 : 1 ))}
+  # noise robustness has one job per head (a head's seeds train together, vmapped): 2 workers
+  half=${NOISE_WORKERS:-$(( workers > 2 ? 2 : 1 ))}
   for i in $(seq 0 $(( half - 1 ))); do
     timeout "$(left)" python3 experiments/noise_robustness.py "${common[@]}" --out "$res/noise" \
       ${NOISE_ARGS:-} --shard "$i/$half" >> "$res/logs/noise_w$i.log" 2>&1 &

@@ -61,14 +61,14 @@ class Stop(Exception):
 def trained_by_the_pipeline(out, env_cfg, monkeypatch):
     """A policy folder as dexjax.pipeline.train_and_evaluate leaves it for the task ``env_cfg``
     (training replaced by saving a zero-weight policy; no evaluation conditions)."""
-    def train(tcfg, demos, vae, out_dir, eval_fn, log):
-        save_zero_policy(ResultsDir(out_dir).checkpoint_dir)
-        return types.SimpleNamespace(policy=None)
+    def train(tcfg, demos, vae, seeds, out_dirs, eval_fns, log):
+        save_zero_policy(ResultsDir(out_dirs[0]).checkpoint_dir)
+        return [types.SimpleNamespace(policy=None)]
 
-    monkeypatch.setattr(pipeline, "train_policy", train)
+    monkeypatch.setattr(pipeline, "train_policies", train)
     prep = pipeline.Prepared(vae_dir=out / "vae", demos=[], env_cfg=env_cfg)
-    pipeline.train_and_evaluate(presets.quickstart_config("tiny"), prep, "direct", 0, 1, 1, (),
-                                out, log=None)
+    pipeline.train_and_evaluate(presets.quickstart_config("tiny"), prep, "direct", (0,), 1, 1, (),
+                                [out], log=None)
     return out
 
 
@@ -100,14 +100,19 @@ def test_a_trained_policy_folder_holds_its_task(entry, demos, tmp_path, monkeypa
         seen["task"] = load_json(EnvConfig, out_dir / "task.json")
         raise Stop
 
+    def train_seeds(tcfg, demos, vae, seeds, out_dirs, eval_fns, log):
+        return train(tcfg, demos, vae, out_dirs[0], eval_fns[0], log)
+
     monkeypatch.setattr(pipeline, "train_policy", train)
+    monkeypatch.setattr(pipeline, "train_policies", train_seeds)
     monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings, inputs: prep)
     cfg = presets.quickstart_config("tiny")
     with pytest.raises(Stop):
         if entry == "run_quickstart":
             pipeline.run_quickstart(cfg, tmp_path / "qs", log=lambda s: None)
         else:
-            pipeline.train_and_evaluate(cfg, prep, "latent", 0, 1, 1, (), tmp_path / "p", log=None)
+            pipeline.train_and_evaluate(cfg, prep, "latent", (0,), 1, 1, (), [tmp_path / "p"],
+                                        log=None)
     assert seen["task"] == task and task.goal_pos == (0.45, 0.02, 0.078)
 
 

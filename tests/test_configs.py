@@ -20,6 +20,7 @@ class Inner:
     size: int = 3
     ranges: tuple[float, float] = (0.1, 0.2)
     goal: tuple[float, float, float] | None = None
+    cap: int | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +51,16 @@ def test_cli_flags_override_only_what_is_given():
     assert cfg == Outer(name="kept", flag=True, inner=Inner(size=7), levels=(0.0, 2.0))
     with pytest.raises(SystemExit):
         p.parse_args(["--flag", "maybe"])
+
+
+def test_an_optional_scalar_gets_a_flag_of_its_type():
+    p = argparse.ArgumentParser()
+    add_dataclass_args(p, Outer)
+    assert dataclass_from_args(Outer(), p.parse_args([])).inner.cap is None
+    cfg = dataclass_from_args(Outer(), p.parse_args(["--inner.cap", "4"]))
+    assert cfg.inner.cap == 4 and isinstance(cfg.inner.cap, int)
+    with pytest.raises(SystemExit):
+        p.parse_args(["--inner.cap", "four"])
 
 
 @dataclasses.dataclass(frozen=True)

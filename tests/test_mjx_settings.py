@@ -74,9 +74,11 @@ def test_a_cap_needs_the_scene_numeric():
 
 
 @pytest.mark.slow
-def test_default_settings_keep_the_demos_verdicts(tmp_path):
+@pytest.mark.parametrize("variant", ["default", "iterations=2,ls_iterations=4"])
+def test_settings_keep_the_demos_verdicts(tmp_path, variant):
     """Two demos made and validated in C MuJoCo, replayed by the study in MJX (batch 4: each
-    twice) under the default settings: the same lifted / placed / NaN verdicts."""
+    twice) under the default settings and the faster ones the study kept on 20 demos (README,
+    "MJX settings"): the same lifted / placed / NaN verdicts."""
     import mjx_settings as S
 
     from dexjax.retarget import retarget_batch
@@ -87,7 +89,7 @@ def test_default_settings_keep_the_demos_verdicts(tmp_path):
     ref = S.c_verdicts(demos)
     records = read_index(tmp_path)["demos"]
     assert ref["passed"].tolist() == [r["passed"] for r in records]  # the validation's verdicts
-    (row,), skipped = S.study([S.Variant("default")], demos, ref, batch=4, budget_s=float("inf"),
+    (row,), skipped = S.study([S.parse_variant(variant)], demos, ref, batch=4, budget_s=float("inf"),
                               min_gain=0.0, t_start=time.perf_counter())
     assert not skipped
     assert row["kept"], row["changed"]

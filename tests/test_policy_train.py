@@ -16,7 +16,13 @@ from dexjax.models.vae import VAEConfig, decode_fn, encode_fn, init_params
 from dexjax.train.policy_checkpoint import load_policy, save_policy
 from dexjax.train.policy_config import PolicyTrainConfig
 from dexjax.train.policy_data import gather_batch, make_normalizer, make_policy_data
-from dexjax.train.policy_loop import fit, init_state, make_train, trained_from_result
+from dexjax.train.policy_loop import (
+    fit,
+    fit_seeds,
+    init_state,
+    make_train,
+    trained_from_result,
+)
 from dexjax.train.policy_loss import make_decoder, policy_loss
 
 # chunk stats (in the chunk frame) and state stats differ, so the test tells them apart
@@ -260,6 +266,42 @@ def test_fit_matches_make_train_and_resumes(setup, tmp_path):
             ckpt_dir=tmp_path / "ck",
             log=None,
         )
+
+
+def test_seeds_trained_together_equal_each_alone_and_resume_at_a_common_epoch(setup, tmp_path):
+    """fit_seeds over seeds (3, 5) against make_train of each seed alone (the reference: separate
+    runs); then a run stopped while saving its seeds (seed 5's newest checkpoint removed, so
+    seed 3 is one checkpoint ahead) resumes both at the epoch they share and ends as an
+    uninterrupted one."""
+    import shutil
+
+    _, vparams, norm, data = setup
+    cfg = PolicyTrainConfig(policy=dataclasses.replace(POLICY, head="direct"), epochs=4,
+                            batch_size=16, lr=3e-3, checkpoint_every=1)
+    dirs = [tmp_path / "s3", tmp_path / "s5"]
+    whole = fit_seeds(cfg, data, norm, VAE, vparams, (3, 5), log=None)
+    for seed, res in zip((3, 5), whole):
+        ref = jax.jit(make_train(dataclasses.replace(cfg, seed=seed), data, None))(
+            jax.random.PRNGKey(seed))
+        np.testing.assert_allclose(res.losses, np.asarray(ref.losses), rtol=1e-4)
+        assert res.policy.cfg.seed == seed
+    assert not np.allclose(whole[0].losses, whole[1].losses)
+    fit_seeds(dataclasses.replace(cfg, epochs=3), data, norm, VAE, vparams, (3, 5), dirs,
+              log=None)
+    shutil.rmtree(dirs[1] / "3")  # seed 5 keeps epochs 1-2, seed 3 epochs 2-3
+    logs = []
+    resumed = fit_seeds(cfg, data, norm, VAE, vparams, (3, 5), dirs, log=logs.append)
+    assert any("at epoch 2" in line for line in logs), logs
+    for a, b in zip(resumed, whole):
+        np.testing.assert_allclose(a.losses, b.losses, rtol=1e-5)
+        for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+    for seed, d in zip((3, 5), dirs):
+        assert load_policy(d).cfg == dataclasses.replace(cfg, seed=seed)
+    with pytest.raises(ValueError, match="all distinct"):
+        fit_seeds(cfg, data, norm, VAE, vparams, (3, 3), log=None)
+    with pytest.raises(ValueError, match="2 entries for 1 seeds"):
+        fit_seeds(cfg, data, norm, VAE, vparams, (3,), dirs, log=None)
 
 
 def test_latent_checkpoint_round_trip(setup, tmp_path):

@@ -119,17 +119,18 @@ def load_policy(path: str | Path, step: int | None = None) -> TrainedPolicy:
     )
 
 
-def restore_state(ckpt_dir: str | Path, cfg: PolicyTrainConfig,
-                  fresh: TrainState) -> tuple[TrainState, list[float], list[dict]]:
-    """(state, losses, evals) of the latest checkpoint in ``ckpt_dir``, which must be of ``cfg``
-    (up to ``epochs``: more epochs continue the run); ``fresh`` (``init_state``'s) gives the
-    structure, shapes and dtypes of params and optimiser state."""
-    ckpt, _, meta = open_run(ckpt_dir, "policy")
+def restore_state(ckpt_dir: str | Path, cfg: PolicyTrainConfig, fresh: TrainState,
+                  epoch: int | None = None) -> tuple[TrainState, list[float], list[dict]]:
+    """(state, losses, evals) of the checkpoint of ``epoch`` (None: the latest) in ``ckpt_dir``,
+    which must be of ``cfg`` (up to ``epochs``: more epochs continue the run); ``fresh``
+    (``init_state``'s) gives the structure, shapes and dtypes of params and optimiser state."""
+    ckpt, epoch, meta = open_run(ckpt_dir, "policy", epoch)
     diff = config_differences(meta["config"]["train"], to_dict(cfg))
     diff = [d for d in diff if not d.startswith("epochs:")]  # more epochs = continue training
     if diff:
         raise ValueError(f"{ckpt_dir}: checkpoint config differs from the requested one: {diff}")
-    items, _ = ckpt.restore({"params": fresh.params, "opt_state": fresh.opt_state, "extra": None})
+    items, _ = ckpt.restore({"params": fresh.params, "opt_state": fresh.opt_state, "extra": None},
+                            step=epoch)
     extra = items["extra"]
     state = TrainState(
         params=items["params"],

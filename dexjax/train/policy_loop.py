@@ -3,18 +3,24 @@ function, and the checkpointed epoch-by-epoch driver.
 
 Shape letters: W training windows, B batch.
 
-The whole run is a pure function: ``make_train(cfg, data, decode)(key)`` (vmap it over seeds);
-``fit`` runs the same epochs one by one with orbax checkpoints (resume) and an ``eval_fn`` hook
-every ``eval_every`` epochs; ``train_policy`` does everything from a demos folder and a VAE
-checkpoint. The data and its windows: dexjax.train.policy_data; the loss:
+One function trains: ``make_epochs(cfg, decode)(state, data, run_key, length)``, ``length``
+epochs in one ``lax.scan``. Built on it:
+- ``make_train(cfg, data, decode)(key)``: the whole run as one pure function (jit + vmap it over
+  keys, e.g. a sweep on a GPU);
+- ``fit_seeds``: several seeds at once, their states stacked and every epoch one call of the
+  vmapped ``make_epochs``, with orbax checkpoints per seed (resume) and per-seed ``eval_fn`` hooks
+  every ``eval_every`` epochs (``fit``: one seed); ``train_policies`` / ``train_policy`` do
+  everything from a demos folder and a VAE checkpoint, and are what the quickstart, the CLI and
+  the studies call. The data and its windows: dexjax.train.policy_data; the loss:
 dexjax.train.policy_loss; checkpoints: dexjax.train.policy_checkpoint.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -109,21 +115,32 @@ class TrainResult:
     snapshots: Any
 
 
-def make_train(
-    cfg: PolicyTrainConfig, data: PolicyData, decode: Decoder | None
-) -> Callable[[jax.Array], TrainResult]:
-    """The whole run as one pure function of a key: ``jax.jit(jax.vmap(make_train(...)))(keys)``
-    trains several seeds at once. Epoch e uses ``epoch_key(run_key, e)`` like ``fit``."""
+def make_epochs(
+    cfg: PolicyTrainConfig, decode: Decoder | None
+) -> Callable[[TrainState, PolicyData, jax.Array, int], tuple[TrainState, jax.Array]]:
+    """epochs(state, data, run_key, length) -> (state, losses [length]): ``length`` epochs in one
+    ``lax.scan`` (``length`` static), epoch e keyed ``epoch_key(run_key, e)`` whatever the
+    blocks, so any split of a run into blocks gives the same run. Pure."""
     epoch = make_epoch(cfg, decode)
-    every = cfg.eval_every
-    blocks, rest = (cfg.epochs // every, cfg.epochs % every) if every else (0, cfg.epochs)
 
-    def run_epochs(state, run_key, length):
+    def epochs(state, data, run_key, length):
         def body(st, _):
             st, m = epoch(st, data, epoch_key(run_key, st.epoch))
             return st, m[S.LOSS]
 
         return jax.lax.scan(body, state, None, length=length)
+
+    return epochs
+
+
+def make_train(
+    cfg: PolicyTrainConfig, data: PolicyData, decode: Decoder | None
+) -> Callable[[jax.Array], TrainResult]:
+    """The whole run as one pure function of a key: ``jax.jit(jax.vmap(make_train(...)))(keys)``
+    trains several seeds at once; the epochs of ``make_epochs``, keyed as in ``fit_seeds``."""
+    epochs = make_epochs(cfg, decode)
+    every = cfg.eval_every
+    blocks, rest = (cfg.epochs // every, cfg.epochs % every) if every else (0, cfg.epochs)
 
     def train(key: jax.Array) -> TrainResult:
         k_init, k_run = jax.random.split(key)
@@ -132,13 +149,13 @@ def make_train(
         if blocks:
 
             def block(st, _):
-                st, ls = run_epochs(st, k_run, every)
+                st, ls = epochs(st, data, k_run, every)
                 return st, (ls, st.params)
 
             state, (ls, snapshots) = jax.lax.scan(block, state, None, length=blocks)
             losses.append(ls.reshape(-1))
         if rest:
-            state, ls = run_epochs(state, k_run, rest)
+            state, ls = epochs(state, data, k_run, rest)
             losses.append(ls)
         return TrainResult(state=state, losses=jnp.concatenate(losses), snapshots=snapshots)
 
@@ -168,6 +185,113 @@ class FitResult:
     policy: TrainedPolicy
 
 
+def seed_config(cfg: PolicyTrainConfig, seed: int) -> PolicyTrainConfig:
+    """``cfg`` with ``seed``: the config a seed's checkpoints record."""
+    return dataclasses.replace(cfg, seed=int(seed))
+
+
+def _stack(trees: Sequence[Any]) -> Any:
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _unstack(tree: Any, i: int) -> Any:
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def _resume(ckpt_dirs, cfgs, fresh, log):
+    """The stacked states, losses and evals to resume ``fit_seeds`` from: every seed at the
+    latest epoch all of them have a checkpoint of (a run stopped while it saved the seeds one
+    after the other leaves some one checkpoint ahead); (fresh, [], []) without checkpoints."""
+    latest = [Checkpointer(d).latest_step() if d is not None else None for d in ckpt_dirs]
+    if all(e is None for e in latest):
+        return fresh, [[] for _ in cfgs], [[] for _ in cfgs]
+    if any(e is None for e in latest):
+        raise ValueError(f"checkpoints {dict(zip(map(str, ckpt_dirs), latest))}: some seeds of "
+                         "this run have checkpoints and some none; expected all or none (move "
+                         "the folders without one away, or train those seeds apart)")
+    epoch = min(latest)
+    parts = [restore_state(d, c, _unstack(fresh, i), epoch)
+             for i, (d, c) in enumerate(zip(ckpt_dirs, cfgs))]
+    if log:
+        log(f"resumed {len(cfgs)} seed(s) from their checkpoints at epoch {epoch}")
+    return _stack([p[0] for p in parts]), [p[1] for p in parts], [p[2] for p in parts]
+
+
+def fit_seeds(
+    cfg: PolicyTrainConfig,
+    data: PolicyData,
+    norm: Normalizer,
+    vae_cfg=None,
+    vae_params=None,
+    seeds: Sequence[int] = (0,),
+    ckpt_dirs: Sequence[str | Path | None] | None = None,
+    eval_fns: Sequence[Callable[[TrainedPolicy, int], dict] | None] | None = None,
+    log: Callable[[str], None] | None = print,
+) -> list[FitResult]:
+    """Train one run per seed, all at once: their states stacked on a leading seed axis and each
+    epoch one call of the jitted, vmapped ``make_epochs`` (the epochs of ``make_train`` with key
+    PRNGKey(seed)); per seed, ``seed_config(cfg, seed)`` is its config.
+
+    Args:
+        vae_cfg, vae_params: the frozen VAE (latent head; ignored by the direct head).
+        seeds: the seeds (distinct).
+        ckpt_dirs: per seed, a folder for orbax checkpoints every ``checkpoint_every`` epochs
+            and at the end (None: none); folders that already hold checkpoints of these configs
+            resume from them.
+        eval_fns: per seed, called as eval_fn(policy_so_far, epochs_done) every ``eval_every``
+            epochs; returns a dict of scalars (e.g. an aggregate of ``evaluate.evaluate_c``),
+            kept in that seed's ``evals``.
+        log: progress lines (None = quiet).
+
+    Returns:
+        one FitResult per seed, in the order of ``seeds``.
+
+    Raises:
+        ValueError: repeated seeds, a list whose length is not the number of seeds, or some
+            seeds with checkpoints and others without.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds {seeds}: expected at least one, all distinct")
+    ckpt_dirs = list(ckpt_dirs) if ckpt_dirs is not None else [None] * len(seeds)
+    eval_fns = list(eval_fns) if eval_fns is not None else [None] * len(seeds)
+    for name, items in (("ckpt_dirs", ckpt_dirs), ("eval_fns", eval_fns)):
+        if len(items) != len(seeds):
+            raise ValueError(f"{name} has {len(items)} entries for {len(seeds)} seeds; expected "
+                             "one per seed")
+    _check_vae_matches(cfg.policy, vae_cfg)
+    if cfg.policy.head == "direct":
+        vae_cfg, vae_params = None, None
+    cfgs = [seed_config(cfg, s) for s in seeds]
+    decode = make_decoder(vae_cfg, vae_params, cfg.policy, norm)
+    run = jax.jit(jax.vmap(make_epochs(cfg, decode), in_axes=(0, None, 0, None)),
+                  static_argnums=3)
+    keys = jnp.stack([jnp.stack(jax.random.split(jax.random.PRNGKey(s))) for s in seeds])
+    k_init, k_run = keys[:, 0], keys[:, 1]
+    fresh = jax.vmap(functools.partial(init_state, cfg))(k_init)
+    state, losses, evals = _resume(ckpt_dirs, cfgs, fresh, log)
+    snapshot = lambda st, i: TrainedPolicy(cfgs[i], _unstack(st.params, i), norm, vae_cfg,
+                                           vae_params)
+    t0 = time.perf_counter()
+    while (e := int(state.epoch[0])) < cfg.epochs:
+        state, ls = run(state, data, k_run, 1)
+        e += 1
+        for i in range(len(seeds)):
+            losses[i].append(float(ls[i, 0]))
+            if cfg.eval_every and e % cfg.eval_every == 0 and eval_fns[i] is not None:
+                evals[i].append({S.EPOCH: e, **eval_fns[i](snapshot(state, i), e)})
+        if log and (e == 1 or e % max(1, cfg.epochs // 10) == 0 or e == cfg.epochs):
+            shown = " ".join(f"{ls_i[-1]:.4f}" for ls_i in losses)
+            log(f"epoch {e}/{cfg.epochs} loss {shown} ({time.perf_counter() - t0:.1f} s)")
+        if e == cfg.epochs or (cfg.checkpoint_every and e % cfg.checkpoint_every == 0):
+            for i, d in enumerate(ckpt_dirs):
+                if d is not None:
+                    save_policy(d, _unstack(state, i), norm, cfgs[i], vae_cfg, vae_params,
+                                losses[i], evals[i])
+    return [FitResult(params=_unstack(state.params, i), losses=losses[i], evals=evals[i],
+                      policy=snapshot(state, i)) for i in range(len(seeds))]
+
+
 def fit(
     cfg: PolicyTrainConfig,
     data: PolicyData,
@@ -178,61 +302,32 @@ def fit(
     eval_fn: Callable[[TrainedPolicy, int], dict] | None = None,
     log: Callable[[str], None] | None = print,
 ) -> FitResult:
-    """Train epoch by epoch (the epochs of ``make_train``, same keys from ``cfg.seed``).
-
-    Args:
-        vae_cfg, vae_params: the frozen VAE (latent head; ignored by the direct head).
-        ckpt_dir: orbax checkpoints every ``checkpoint_every`` epochs and at the end; a folder that
-            already holds a checkpoint of this config resumes from it.
-        eval_fn: called as eval_fn(policy_so_far, epochs_done) every ``eval_every`` epochs; returns
-            a dict of scalars (e.g. an aggregate of ``evaluate.evaluate_c``), kept in ``evals``.
-        log: progress lines (None = quiet).
-    """
-    _check_vae_matches(cfg.policy, vae_cfg)
-    if cfg.policy.head == "direct":
-        vae_cfg, vae_params = None, None
-    decode = make_decoder(vae_cfg, vae_params, cfg.policy, norm)
-    epoch = jax.jit(make_epoch(cfg, decode))
-    k_init, k_run = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    state = init_state(cfg, k_init)
-    losses: list[float] = []
-    evals: list[dict] = []
-    if ckpt_dir is not None and Checkpointer(ckpt_dir).latest_step() is not None:
-        state, losses, evals = restore_state(ckpt_dir, cfg, state)
-        if log:
-            log(f"resumed from {ckpt_dir} at epoch {int(state.epoch)}")
-    snapshot = lambda st: TrainedPolicy(cfg, st.params, norm, vae_cfg, vae_params)
-    t0 = time.perf_counter()
-    while int(state.epoch) < cfg.epochs:
-        state, metrics = epoch(state, data, epoch_key(k_run, state.epoch))
-        e = int(state.epoch)
-        losses.append(float(metrics[S.LOSS]))
-        if cfg.eval_every and e % cfg.eval_every == 0 and eval_fn is not None:
-            evals.append({S.EPOCH: e, **eval_fn(snapshot(state), e)})
-        if log and (e == 1 or e % max(1, cfg.epochs // 10) == 0 or e == cfg.epochs):
-            log(f"epoch {e}/{cfg.epochs} loss {losses[-1]:.4f} ({time.perf_counter() - t0:.1f} s)")
-        ckpt_now = e == cfg.epochs or (cfg.checkpoint_every and e % cfg.checkpoint_every == 0)
-        if ckpt_dir is not None and ckpt_now:
-            save_policy(ckpt_dir, state, norm, cfg, vae_cfg, vae_params, losses, evals)
-    return FitResult(params=state.params, losses=losses, evals=evals, policy=snapshot(state))
+    """``fit_seeds`` for the one seed ``cfg.seed`` (ckpt_dir and eval_fn: that seed's)."""
+    return fit_seeds(cfg, data, norm, vae_cfg, vae_params, (cfg.seed,), [ckpt_dir], [eval_fn],
+                     log)[0]
 
 
-def train_policy(
+def train_policies(
     cfg: PolicyTrainConfig,
     demos,
     vae: str | Path | tuple | None,
-    out_dir=None,
-    eval_fn: Callable[[TrainedPolicy, int], dict] | None = None,
+    seeds: Sequence[int],
+    out_dirs: Sequence[str | Path | None] | None = None,
+    eval_fns: Sequence[Callable[[TrainedPolicy, int], dict] | None] | None = None,
     log: Callable[[str], None] | None = print,
-) -> FitResult:
-    """Everything from a demos folder (or list of Demo) and a VAE checkpoint.
+) -> list[FitResult]:
+    """Everything from a demos folder (or list of Demo) and a VAE checkpoint, for several seeds
+    trained together (``fit_seeds``).
 
     Args:
         demos: a demos folder (``dexjax.sim.demos.load_demos``) or a list of Demo.
         vae: a VAE results/checkpoint folder, or its ``dexjax.train.vae_checkpoint.TrainedVAE``.
             The direct head still uses the VAE's chunk frame and statistics, so both heads see
             the same inputs and targets.
-        out_dir: a results folder: config.json, checkpoints/, tables/policy_loss.csv (+ evals).
+        seeds: the training seeds.
+        out_dirs: per seed, a results folder: config.json (``seed_config``), checkpoints/,
+            tables/policy_loss.csv (+ evals); None: none.
+        eval_fns: per seed, ``fit_seeds``'s hook.
     """
     if isinstance(demos, (str, Path)):
         demos, _ = load_demos(demos)
@@ -247,19 +342,35 @@ def train_policy(
                          "normalise both heads' chunks)")
     norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos)
     data = make_policy_data(demos, norm)
-    ckpt_dir = None
-    rd = None
-    if out_dir is not None:
-        rd = ResultsDir(out_dir)
-        rd.write_config(cfg, study="policy")
-        ckpt_dir = rd.checkpoint_dir
-    result = fit(cfg, data, norm, vae_cfg, vae_params, ckpt_dir=ckpt_dir, eval_fn=eval_fn, log=log)
-    if rd is not None:
-        rd.write_table(S.POLICY_LOSS_TABLE.name,
-                       [{S.EPOCH: i + 1, S.LOSS: v} for i, v in enumerate(result.losses)])
-        if result.evals:
-            rd.write_table(S.POLICY_EVALS_TABLE.name, result.evals)
-    return result
+    out_dirs = list(out_dirs) if out_dirs is not None else [None] * len(seeds)
+    if len(out_dirs) != len(seeds):
+        raise ValueError(f"out_dirs has {len(out_dirs)} entries for {len(seeds)} seeds; "
+                         "expected one per seed")
+    rds = [None if d is None else ResultsDir(d) for d in out_dirs]
+    for rd, seed in zip(rds, seeds):
+        if rd is not None:
+            rd.write_config(seed_config(cfg, seed), study="policy")
+    results = fit_seeds(cfg, data, norm, vae_cfg, vae_params, seeds,
+                        [None if rd is None else rd.checkpoint_dir for rd in rds], eval_fns, log)
+    for rd, result in zip(rds, results):
+        if rd is not None:
+            rd.write_table(S.POLICY_LOSS_TABLE.name,
+                           [{S.EPOCH: i + 1, S.LOSS: v} for i, v in enumerate(result.losses)])
+            if result.evals:
+                rd.write_table(S.POLICY_EVALS_TABLE.name, result.evals)
+    return results
+
+
+def train_policy(
+    cfg: PolicyTrainConfig,
+    demos,
+    vae: str | Path | tuple | None,
+    out_dir=None,
+    eval_fn: Callable[[TrainedPolicy, int], dict] | None = None,
+    log: Callable[[str], None] | None = print,
+) -> FitResult:
+    """``train_policies`` for the one seed ``cfg.seed`` (out_dir, eval_fn: that seed's)."""
+    return train_policies(cfg, demos, vae, (cfg.seed,), [out_dir], [eval_fn], log)[0]
 
 
 def trained_from_result(
