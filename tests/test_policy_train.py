@@ -298,6 +298,8 @@ def test_seeds_trained_together_equal_each_alone_and_resume_at_a_common_epoch(se
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
     for seed, d in zip((3, 5), dirs):
         assert load_policy(d).cfg == dataclasses.replace(cfg, seed=seed)
+    with pytest.raises(ValueError, match="some seeds of this run have checkpoints and some none"):
+        fit_seeds(cfg, data, norm, VAE, vparams, (3, 7), [dirs[0], tmp_path / "s7"], log=None)
     with pytest.raises(ValueError, match="all distinct"):
         fit_seeds(cfg, data, norm, VAE, vparams, (3, 3), log=None)
     with pytest.raises(ValueError, match="2 entries for 1 seeds"):

@@ -133,8 +133,11 @@ def lstm_scan(
         w_rec: [H, 4 H] the recurrent kernel. carry: (c [B, H], h [B, H]).
     Returns: ((c, h) after the last step, h of every step [B, steps, H]).
 
-    The scan is unrolled: every step one matmul [B, H] x [H, 4 H] and elementwise gates, with no
-    loop around them (on a GPU a loop costs a device-to-host sync per step).
+    Every step is one matmul [B, H] x [H, 4 H] and elementwise gates. On a GPU the steps are
+    unrolled (a rolled loop costs a device-to-host sync per step; with the hoisted projection,
+    training at batch 4,096 ran 1.88x faster on an H200); elsewhere the loop stays rolled, as
+    unrolling there only lengthens XLA's compile (13 s against 8 s for the default VAE's
+    training on 2 CPU cores) and does not change the speed measurably.
     """
 
     def step(carry, x_t):
@@ -146,7 +149,8 @@ def lstm_scan(
         return (c, h), h
 
     xs = None if x_proj.ndim == 2 else jnp.swapaxes(x_proj, 0, 1)
-    carry, hs = jax.lax.scan(step, carry, xs, length=steps, unroll=True)
+    unroll = steps if jax.default_backend() == "gpu" else 1
+    carry, hs = jax.lax.scan(step, carry, xs, length=steps, unroll=unroll)
     return carry, jnp.swapaxes(hs, 0, 1)
 
 

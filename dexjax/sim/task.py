@@ -56,7 +56,11 @@ class EnvConfig:
             (half the 10 cm cube: the cube then overlaps its goal footprint).
         lift_height: m, rise of the cube above its start that counts as lifted.
         iterations: constraint solver iterations (None: the scene's value).
-        ls_iterations: solver line-search iterations (None: the scene's value).
+        ls_iterations: solver line-search iterations (None: the scene's value). For MJX on a
+            GPU, iterations=2 with ls_iterations=4 runs the demos' replays 1.9x faster (float32,
+            H100) and keeps every demo's verdict against C MuJoCo (benchmarks/mjx_settings.py,
+            the README's "MJX settings study"); the defaults stay the scene's, which validated
+            the demos.
         solver: constraint solver, "Newton" or "CG" (None: the scene's).
         max_geom_pairs: MJX only: at most this many geom pairs per collision function, the
             nearest first (None: the scene's custom numeric ``max_geom_pairs``); C MuJoCo
