@@ -198,6 +198,22 @@ def _unstack(tree: Any, i: int) -> Any:
     return jax.tree.map(lambda x: x[i], tree)
 
 
+def _stacked_epochs(epochs: Callable, num_seeds: int) -> Callable:
+    """``epochs`` (make_epochs') on states stacked over ``num_seeds`` seeds, jitted:
+    (states, data, run_keys [S, 2], length) -> (states, losses [S, length]). One seed runs
+    ``epochs`` itself on the seed's state (a vmap of one compiled the quickstart's epoch ~10 s
+    slower and ran it ~5% slower on 2 CPU cores: XLA's batched matmuls)."""
+    if num_seeds > 1:
+        return jax.jit(jax.vmap(epochs, in_axes=(0, None, 0, None)), static_argnums=3)
+    one = jax.jit(epochs, static_argnums=3)
+
+    def run(states, data, run_keys, length):
+        state, losses = one(_unstack(states, 0), data, run_keys[0], length)
+        return jax.tree.map(lambda x: x[None], (state, losses))
+
+    return run
+
+
 def _resume(ckpt_dirs, cfgs, fresh, log):
     """The stacked states, losses and evals to resume ``fit_seeds`` from: every seed at the
     latest epoch all of them have a checkpoint of (a run stopped while it saved the seeds one
@@ -230,7 +246,8 @@ def fit_seeds(
 ) -> list[FitResult]:
     """Train one run per seed, all at once: their states stacked on a leading seed axis and each
     epoch one call of the jitted, vmapped ``make_epochs`` (the epochs of ``make_train`` with key
-    PRNGKey(seed)); per seed, ``seed_config(cfg, seed)`` is its config.
+    PRNGKey(seed); one seed: ``make_epochs`` unvmapped); per seed, ``seed_config(cfg, seed)`` is
+    its config.
 
     Args:
         vae_cfg, vae_params: the frozen VAE (latent head; ignored by the direct head).
@@ -264,8 +281,7 @@ def fit_seeds(
         vae_cfg, vae_params = None, None
     cfgs = [seed_config(cfg, s) for s in seeds]
     decode = make_decoder(vae_cfg, vae_params, cfg.policy, norm)
-    run = jax.jit(jax.vmap(make_epochs(cfg, decode), in_axes=(0, None, 0, None)),
-                  static_argnums=3)
+    run = _stacked_epochs(make_epochs(cfg, decode), len(seeds))
     keys = jnp.stack([jnp.stack(jax.random.split(jax.random.PRNGKey(s))) for s in seeds])
     k_init, k_run = keys[:, 0], keys[:, 1]
     fresh = jax.vmap(functools.partial(init_state, cfg))(k_init)
