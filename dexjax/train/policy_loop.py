@@ -201,8 +201,10 @@ def _unstack(tree: Any, i: int) -> Any:
 def _stacked_epochs(epochs: Callable, num_seeds: int) -> Callable:
     """``epochs`` (make_epochs') on states stacked over ``num_seeds`` seeds, jitted:
     (states, data, run_keys [S, 2], length) -> (states, losses [S, length]). One seed runs
-    ``epochs`` itself on the seed's state (a vmap of one compiled the quickstart's epoch ~10 s
-    slower and ran it ~5% slower on 2 CPU cores: XLA's batched matmuls)."""
+    ``epochs`` itself on the seed's state: the program of a one-seed run (the quickstart) is
+    then the one it was before seeds were stacked, and so are its numbers (a vmap of one turns
+    the matmuls into batched ones, whose float rounding differs: the quickstart's direct policy
+    then ended 4.8 / 5.3 cm from the goal instead of 4.7 / 5.2)."""
     if num_seeds > 1:
         return jax.jit(jax.vmap(epochs, in_axes=(0, None, 0, None)), static_argnums=3)
     one = jax.jit(epochs, static_argnums=3)
