@@ -277,13 +277,11 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
             rows += evaluator.rows
         else:
             save_json(prep.env_cfg, out / TASK_FILE)
-            todo.append((seed, out, evaluator))
+            todo.append((tcfg, out, evaluator))
     if not todo:
         return rows
-    tcfg = policy_train_config(cfg, head, todo[0][0], epochs=epochs, eval_every=eval_every,
-                               checkpoint_every=eval_every)
-    fits = train_policies(tcfg, prep.demos if demos is None else demos, prep.vae_dir,
-                          [seed for seed, _, _ in todo], [out for _, out, _ in todo],
+    fits = train_policies(todo[0][0], prep.demos if demos is None else demos, prep.vae_dir,
+                          [t.seed for t, _, _ in todo], [out for _, out, _ in todo],
                           [ev for _, _, ev in todo], log=log)
     for fit, (_, _, evaluator) in zip(fits, todo):
         if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated
