@@ -79,6 +79,13 @@ WITHIN_STEP = Column("within_step_mm", "mm", "mean distance the commanded wrist 
 MOTION_COLUMNS = (BOUNDARY_STEP, WITHIN_STEP)
 """Per-episode columns of the commanded motion, averaged by an aggregate when every row has them
 (rows of older tables do not)."""
+METHOD = Column("method", "", "the method word a study ran under (dexjax.presets.METHODS): "
+                "'default' (dexjax's pipeline) or 'paper' (every setting the paper states)")
+EPOCH_UNIT = Column("epoch_unit", "", "what one training epoch is (PolicyTrainConfig.epoch_unit): "
+                    "'windows' (one pass over every window of every demo) or 'act' (one random "
+                    "window per demo, as ACT's EpisodicDataset)")
+STEPS = Column("steps", "count", "policy optimiser steps done when the row was made")
+SAMPLES = Column("samples", "count", "training windows seen when the row was made (steps x batch)")
 COMPONENT = Column("component", "", "which observations the noise reaches: 'all', 'joint' (hand "
                    "joint angles), 'pos' (wrist and object positions), 'rot' (orientations)")
 
@@ -213,7 +220,7 @@ EPISODE_COLUMNS = (CONFIG, SEED, EPISODE, FINAL_DIST, SUCCESS, LIFTED, NAN)
 """The columns of every episode row (dexjax.evaluate.metrics.episode_rows), in order; then the
 MOTION_COLUMNS where the simulator run gave them (every closed-loop evaluation does)."""
 CONDITION_COLUMNS = (NOISE, BACKEND, REAL_ROBOT, HEAD, POLICY, EPOCH, TRAIN_SEED, NUM_DEMOS,
-                     COMPONENT)
+                     COMPONENT, METHOD, EPOCH_UNIT, STEPS, SAMPLES)
 """The columns that say which condition an episode ran in (added per evaluation or study)."""
 AGGREGATE_COLUMNS = (EPISODES, NAN_EPISODES, FINAL_DIST, FINAL_DIST_LO, FINAL_DIST_HI,
                      SUCCESS_RATE, SUCCESS_RATE_LO, SUCCESS_RATE_HI, LIFTED_RATE, LIFTED_RATE_LO,
