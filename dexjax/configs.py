@@ -214,3 +214,35 @@ def dataclass_from_args(base: T, args: argparse.Namespace, prefix: str = "") -> 
         return dataclasses.replace(base, **changes)
     except ValueError as e:  # the config refused a flag's value
         raise UsageError(str(e)) from e
+
+
+def given_fields(base: Any, args: argparse.Namespace, prefix: str = "") -> list[str]:
+    """The dotted field paths of ``base`` (a dataclass) whose ``add_dataclass_args`` flag the user
+    set, e.g. ``["policy_train.lr", "eval.episodes"]`` (relative to ``prefix``)."""
+    out = []
+    hints = typing.get_type_hints(type(base))
+    for f in dataclasses.fields(base):
+        if dataclasses.is_dataclass(hints[f.name]):
+            out += [f"{f.name}.{g}" for g in given_fields(getattr(base, f.name), args,
+                                                          f"{prefix}{f.name}.")]
+        elif getattr(args, prefix + f.name, None) is not None:
+            out.append(f.name)
+    return out
+
+
+def get_path(cfg: Any, path: str) -> Any:
+    """The value of the dotted field ``path`` of a nested dataclass (``"policy_train.lr"``)."""
+    for name in path.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
+
+
+def replace_path(cfg: T, path: str, value: Any) -> T:
+    """``cfg`` with the dotted field ``path`` of its nested dataclasses set to ``value``
+    (AttributeError naming the path when a field does not exist)."""
+    head, _, rest = path.partition(".")
+    if not any(f.name == head for f in dataclasses.fields(cfg)):
+        raise AttributeError(f"{type(cfg).__name__} has no field {head!r} (path {path!r})")
+    if not rest:
+        return dataclasses.replace(cfg, **{head: value})
+    return dataclasses.replace(cfg, **{head: replace_path(getattr(cfg, head), rest, value)})

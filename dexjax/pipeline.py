@@ -28,7 +28,7 @@ from dexjax.analysis.plots import comparison_bars, pyplot
 from dexjax.configs import save_json, to_dict
 from dexjax.data.containers import HandMotion, save
 from dexjax.data.workspace import WorkspaceConfig
-from dexjax.evaluate.backends import EpochEvaluator, run_evaluation
+from dexjax.evaluate.backends import EpochEvaluator, evaluate_policy
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.presets import HEADS, QuickstartConfig
@@ -41,7 +41,8 @@ from dexjax.sim.task import EnvConfig, load_task_mjmodel, start_action, task_ids
 from dexjax.spaces import FINGERS, WRIST_POS, WRIST_ROT6D
 from dexjax.train.checkpoint import config_differences
 from dexjax.train.policy_config import PolicyTrainConfig
-from dexjax.train.policy_loop import train_policies, train_policy
+from dexjax.train.policy_checkpoint import load_policy
+from dexjax.train.policy_loop import train_policies
 from dexjax.train.vae_checkpoint import load_vae, vae_finished
 from dexjax.train.vae_loop import train_vae
 
@@ -170,14 +171,15 @@ def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: Quickst
 
 def policy_train_config(cfg: QuickstartConfig, head: str, seed: int, **changes
                         ) -> PolicyTrainConfig:
-    """The quickstart's behaviour-cloning config for ``head`` and ``seed`` (plus ``changes``)."""
+    """The behaviour-cloning config of ``head`` and training ``seed`` (plus ``changes``)."""
     pol = dataclasses.replace(cfg.policy_train.policy, head=head)
     return dataclasses.replace(cfg.policy_train, policy=pol, seed=seed, **changes)
 
 
 def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
                    log: Callable[[str], None] = print) -> list[dict]:
-    """Run (or resume) every stage into ``out_dir``; returns the aggregate comparison rows."""
+    """Run (or resume) every stage into ``out_dir``; returns the aggregate comparison rows (one
+    per head and noise level, seed-level intervals over ``cfg.seeds``: dexjax.stats)."""
     out = Path(out_dir)
     recorded = _recorded_config(out)
     if recorded is not None and recorded != _as_json(cfg):
@@ -190,46 +192,84 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     timings, inputs = _stage_timings(out), stage_inputs(out)
     prep = prepare(cfg, out, log, timings, inputs)
 
+    epochs = cfg.policy_train.epochs
     rows: list[dict] = []
     for head in HEADS:
-        t0 = _stage(log, f"{head} policy")
-        tcfg = policy_train_config(cfg, head, cfg.seed)
-        evaluator = None
-        if tcfg.eval_every:  # an epoch curve during training (closed loop, each noise level)
-            evaluator = EpochEvaluator(prep.env_cfg, {
-                f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=cfg.seed)
-                for n in cfg.noise_levels}, **{S.HEAD: head})
+        t0 = _stage(log, f"{head} policy ({len(cfg.seeds)} seeds trained together)")
         if f"policy_{head}" in inputs:  # made by an earlier run: from the same inputs only
             check_unchanged(f"policy_{head}", inputs, _policy_inputs(out, prep))
-        save_json(prep.env_cfg, out / f"policy_{head}" / TASK_FILE)
-        fit = train_policy(tcfg, prep.demos, prep.vae_dir, out_dir=out / f"policy_{head}",
-                           eval_fn=evaluator, log=log)
-        if evaluator is not None:  # one row per episode and epoch, for the epoch curves
-            ResultsDir(out / f"policy_{head}").write_table(S.EPISODES_TABLE.name, evaluator.rows)
-        timings[f"policy_{head}_s"] = time.perf_counter() - t0
-        inputs[f"policy_{head}"] = _policy_inputs(out, prep)
-        eval_inputs = input_hashes([latest_checkpoint(out / f"policy_{head}")], out)
-        for noise in cfg.noise_levels:
-            t0 = time.perf_counter()
-            ecfg = dataclasses.replace(cfg.eval, noise=float(noise), seed=cfg.seed)
-            ep_rows, _ = run_evaluation(fit.policy, prep.env_cfg, ecfg,
-                                        out_dir=out / "eval" / f"{head}_noise{noise:g}",
-                                        config=head)
-            rows.extend(ep_rows)
-            timings[f"eval_{head}_noise{noise:g}_s"] = time.perf_counter() - t0
-            inputs[f"eval_{head}_noise{noise:g}"] = eval_inputs
-    agg = aggregate(rows, by=(S.CONFIG, S.NOISE, S.BACKEND, S.REAL_ROBOT))
+        head_rows = train_and_evaluate(
+            cfg, prep, head, cfg.seeds, epochs, cfg.policy_train.eval_every or epochs,
+            cfg.noise_levels, [policy_dir(out, head, s) for s in cfg.seeds], log=log)
+        # every evaluated epoch of every seed: the head's epoch curves
+        ResultsDir(out / f"policy_{head}").write_table(S.EPISODES_TABLE.name, head_rows)
+        rows += [r for r in head_rows if r[S.EPOCH] == epochs]
+        if f"policy_{head}_s" not in timings:  # the time of the run that did the stage
+            timings[f"policy_{head}_s"] = time.perf_counter() - t0
+            inputs[f"policy_{head}"] = _policy_inputs(out, prep)
+        keep_rollouts(cfg, prep, head, out, log)
+    agg = aggregate(rows, by=(S.HEAD, S.NOISE, S.BACKEND, S.REAL_ROBOT))
     ev = ResultsDir(out / "eval")
+    ev.write_config({"seeds": list(cfg.seeds), "epoch": epochs, "eval": to_dict(cfg.eval)},
+                    study="quickstart_eval")
     ev.write_table(S.EPISODES_TABLE.name, rows)
     ev.write_table(S.AGGREGATE_TABLE.name, agg)
-    ax = comparison_bars(agg)
+    ax = comparison_bars(agg, seeds=len(cfg.seeds))
     savefig(ax.figure, ev.figure_path("comparison"), dpi=120)
     pyplot().close(ax.figure)
     root.write_summary({**timings, "total_s": sum(timings.values()),  # each stage's own run
                         "inputs": inputs})
-    log("\n" + format_table(agg))
+    log("\n" + format_comparison(agg, len(cfg.seeds)))
     log(format_cover(json.loads((out / "vae_cover.json").read_text())))
     return agg
+
+
+def policy_dir(out: Path, head: str, seed: int) -> Path:
+    """The results folder of the quickstart's ``head`` policy of training seed ``seed``
+    (``dexjax evaluate --policy`` reads it)."""
+    return out / f"policy_{head}" / f"seed{seed}"
+
+
+def keep_rollouts(cfg: QuickstartConfig, prep: Prepared, head: str, out: Path,
+                  log: Callable[[str], None]) -> None:
+    """The first ``cfg.eval.keep_rollouts`` episodes of the first seed's final ``head`` policy at
+    each noise level, saved for the rollout viewer (dexjax.analysis.rollouts) under
+    ``out/rollouts/<head>_noise<n>/rollouts/`` (C MuJoCo only; the comparison's rows are the
+    study evaluation's, not these)."""
+    if cfg.eval.backend != "c" or not cfg.eval.keep_rollouts:
+        return
+    policy = None
+    for noise in cfg.noise_levels:
+        rd = ResultsDir(out / "rollouts" / f"{head}_noise{noise:g}")
+        if (rd.path / "config.json").exists():
+            continue
+        policy = policy or load_policy(policy_dir(out, head, cfg.seeds[0]))
+        ecfg = dataclasses.replace(cfg.eval, noise=float(noise), seed=cfg.seeds[0],
+                                   episodes=cfg.eval.keep_rollouts)
+        evaluate_policy(policy, prep.env_cfg, ecfg, config=head, rollout_dir=rd.path / "rollouts")
+        rd.write_config({"eval": to_dict(ecfg), S.TRAIN_SEED: cfg.seeds[0]}, study="rollouts")
+    if policy is not None:
+        log(f"kept {cfg.eval.keep_rollouts} {head} episodes per noise level in {out / 'rollouts'}")
+
+
+def format_comparison(agg: Sequence[dict], seeds: int) -> str:
+    """The quickstart's table: per head and noise level the final distance (cm) with its
+    seed-level 95% interval, success and lifted rates (%) with Wilson intervals."""
+    lines = [f"{'head':>7} {'noise':>5}  {'final distance (cm)':>20}  {'success (%)':>14}  "
+             f"{'lifted (%)':>14}  episodes (NaN)"]
+    for r in agg:
+        lines.append(
+            f"{r[S.HEAD]:>7} {r[S.NOISE]:>5g}  "
+            f"{100 * r[S.FINAL_DIST]:>5.1f} [{100 * r[S.FINAL_DIST_LO]:.1f}, "
+            f"{100 * r[S.FINAL_DIST_HI]:.1f}]".ljust(37)
+            + f"  {100 * r[S.SUCCESS_RATE]:>3.0f} [{100 * r[S.SUCCESS_RATE_LO]:.0f}, "
+            f"{100 * r[S.SUCCESS_RATE_HI]:.0f}]".ljust(16)
+            + f"  {100 * r[S.LIFTED_RATE]:>3.0f} [{100 * r[S.LIFTED_RATE_LO]:.0f}, "
+            f"{100 * r[S.LIFTED_RATE_HI]:.0f}]".ljust(16)
+            + f"  {r[S.EPISODES]} ({r[S.NAN_EPISODES]})")
+    return "\n".join(lines + [f"(95% intervals: final distance over {seeds} training seeds, "
+                               "seed-level two-level bootstrap; rates Wilson, a NaN episode "
+                               "counted as a failure)"])
 
 
 def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:

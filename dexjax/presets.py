@@ -6,7 +6,9 @@ start from them.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
+from dexjax.configs import get_path, replace_path
 from dexjax.data.generator import GeneratorConfig
 from dexjax.evaluate.backends import EvalConfig
 from dexjax.models.policy import PolicyConfig
@@ -18,6 +20,67 @@ from dexjax.train.vae_config import TrainConfig
 
 HEADS = ("latent", "direct")
 
+METHODS = ("default", "paper")
+"""The method words (``apply_method``): "default" is dexjax's pipeline as configured, "paper"
+sets everything the paper states (``PAPER_SETTINGS``)."""
+
+_ACT = PolicyConfig.paper()
+PAPER_SETTINGS: dict[str, Any] = {
+    # the wrist in world coordinates, for the VAE and both heads (the paper's chunks)
+    "vae.chunk_frame": "absolute",
+    "policy_train.policy.chunk_frame": "absolute",
+    # the policy sees the sensed states, no estimate; no anchor, hence no anchor offset
+    "policy_train.policy.state_source": "sensed",
+    "policy_train.policy.anchor_offset": False,
+    # the object as its 7-D pose
+    "policy_train.policy.object_input": "pose",
+    # plain MSE losses (no per-dimension tolerance weights), for the VAE and the policy
+    "vae_train.tolerances": None,
+    "policy_train.tolerances": None,
+    # ACT's sizes (dexjax.models.policy.PolicyConfig.paper) and ACT's recipe, epochs in ACT's
+    # unit (one random window per demo); no schedule, no weight average, no noise in training
+    **{f"policy_train.policy.{k}": getattr(_ACT, k)
+       for k in ("d_model", "ff", "heads", "enc_layers", "dec_layers", "dropout")},
+    "policy_train.lr": 1e-5,
+    "policy_train.weight_decay": 1e-4,
+    "policy_train.batch_size": 8,
+    "policy_train.epoch_unit": "act",
+    "policy_train.lr_schedule": "constant",
+    "policy_train.ema_decay": 0.0,
+    "policy_train.obs_noise": 0.0,
+    # Algorithm 1 as written: each chunk executed as planned, no cross-fade
+    "eval.blend": "none",
+}
+"""Every setting the "paper" method makes, by dotted QuickstartConfig field (FACTS.md 1 and 4)."""
+
+
+def method_settings(method: str) -> dict[str, Any]:
+    """The fields the method word ``method`` sets (``{}`` for "default"); ValueError naming it
+    and the known words otherwise."""
+    if method not in METHODS:
+        raise ValueError(f"method is {method!r}; expected one of {METHODS}")
+    return dict(PAPER_SETTINGS) if method == "paper" else {}
+
+
+def apply_method(cfg: QuickstartConfig, method: str) -> QuickstartConfig:
+    """``cfg`` under the method word ``method`` (``method_settings``), recorded in its
+    ``method`` field."""
+    for path, value in method_settings(method).items():
+        cfg = replace_path(cfg, path, value)
+    return dataclasses.replace(cfg, method=method)
+
+
+def check_method_flags(cfg: QuickstartConfig, given: list[str], method: str,
+                       prefix: str = "") -> None:
+    """ValueError in one line when a flag the user set (``given``: dotted fields, e.g. from
+    dexjax.configs.given_fields) names a field that ``method`` sets, with both values."""
+    settings = method_settings(method)
+    for path in given:
+        if path in settings and get_path(cfg, path) != settings[path]:
+            raise ValueError(f"--{prefix}{path.replace('_', '-')} {get_path(cfg, path)!r} "
+                             f"conflicts with --method {method}, which sets it to "
+                             f"{settings[path]!r}")
+
 
 @dataclasses.dataclass(frozen=True)
 class QuickstartConfig:
@@ -25,7 +88,8 @@ class QuickstartConfig:
 
     Attributes:
         scale: the preset it started from (informational).
-        seed: the run's seed.
+        method: the method word it runs under (``METHODS``; set by ``apply_method``).
+        seeds: the policies' training seeds (each head trains one policy per seed, together).
         prior: how the prior is built.
         vae, vae_train: the VAE and its optimisation.
         demos: the demo dataset.
@@ -39,7 +103,8 @@ class QuickstartConfig:
     """
 
     scale: str = "default"
-    seed: int = 0
+    method: str = "default"
+    seeds: tuple[int, ...] = (0, 1, 2)
     prior: PriorBuildConfig = PriorBuildConfig()
     vae: VAEConfig = VAEConfig()
     vae_train: TrainConfig = TrainConfig()
@@ -53,6 +118,10 @@ class QuickstartConfig:
     def __post_init__(self):
         if self.scale not in SCALES:
             raise ValueError(f"scale is {self.scale!r}; expected one of {SCALES}")
+        if self.method not in METHODS:
+            raise ValueError(f"method is {self.method!r}; expected one of {METHODS}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ValueError(f"seeds is {self.seeds}; expected distinct ints >= 0")
         if self.vae.chunk_len != self.policy_train.policy.chunk_len:
             raise ValueError(f"vae.chunk_len = {self.vae.chunk_len} but policy chunk_len = "
                              f"{self.policy_train.policy.chunk_len}: the policy decodes VAE chunks")

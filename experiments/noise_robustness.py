@@ -2,12 +2,15 @@
 without observation noise, up to 1200 epochs, 15 demos).
 
 Every ``eval_every`` epochs each policy runs ``episodes`` closed-loop episodes per noise level;
-one table row per episode (head, train seed, epoch, noise, final distance, success, lifted, NaN).
-Writes tables/episodes.csv, tables/aggregate.csv (mean and 95% bootstrap CI per head x epoch x
-noise), figures/error_vs_epochs.png and summary.json (the final-epoch reduction of the latent
-policy's error against the direct one, with its CI).
+one table row per episode (method, head, train seed, epoch, epoch unit, steps, samples, noise,
+final distance, success, lifted, NaN). Writes tables/episodes.csv, tables/aggregate.csv (per
+method x head x epoch x noise: final distance with its seed-level interval, rates with Wilson
+intervals), figures/error_vs_epochs_<method>.png and summary.json (per method, dexjax.stats:
+the reduction 1 - latent/direct and the noise-induced increase at every evaluated epoch, epochs
+to accuracy, seed-level intervals, NaN episodes, and the VAE's held-out error and cover report).
 
     python experiments/noise_robustness.py --out results/noise_robustness            # CPU, small
+    python experiments/noise_robustness.py --scale tiny --methods default paper --out R
     python experiments/noise_robustness.py --scale paper --out results/noise_paper   # one GPU
 """
 
@@ -15,28 +18,43 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from pathlib import Path
 
 from dexjax import schema as S
-from dexjax.configs import add_dataclass_args, dataclass_from_args
-from dexjax.evaluate.metrics import aggregate, format_table, reduction_ci
+from dexjax.analysis.plots import pyplot, study_curves
+from dexjax.configs import UsageError, add_dataclass_args, dataclass_from_args, given_fields
+from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.pipeline import prepare, shard_jobs, train_and_evaluate
-from dexjax.presets import HEADS, QuickstartConfig, quickstart_config
-from dexjax.results import ResultsDir
+from dexjax.presets import HEADS, SCALES, QuickstartConfig, apply_method, quickstart_config
+from dexjax.results import ResultsDir, savefig
+from dexjax.study import (
+    check_base_flags,
+    check_methods,
+    check_study_folder,
+    method_folder,
+    method_pipeline,
+    split_rows,
+    study_record,
+    summarise_methods,
+    write_study_config,
+)
 
 
 @dataclasses.dataclass(frozen=True)
 class NoiseRobustnessConfig:
     """Attributes:
         base: the pipeline settings (prior, VAE, demos, policy, evaluation episodes/backend).
+        methods: the method words to run (dexjax.presets.METHODS), each on its own pipeline.
         num_demos: demos used for training (the first ones that passed validation).
-        epochs: training epochs of each policy.
+        epochs: training epochs of each policy (in its epoch unit: --base.policy-train.epoch-unit).
         eval_every: epochs between closed-loop evaluations.
         noise_levels: factors on the paper's observation noise.
-        seeds: training seeds (each head is trained once per seed).
+        seeds: training seeds (each head is trained once per seed; the seeds train together).
     """
 
     base: QuickstartConfig = QuickstartConfig()
+    methods: tuple[str, ...] = ("default",)
     num_demos: int = 15
     epochs: int = 300
     eval_every: int = 50
@@ -56,60 +74,56 @@ def paper_config() -> NoiseRobustnessConfig:
 
 def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
         shard: str = "") -> dict | None:
-    """The study into ``out``; ``pipeline``: the prepared folder (default ``out/pipeline``).
-    With ``shard`` ("I/N") only that worker's policies are trained and nothing is aggregated;
-    a later run without it trains whatever is missing (resuming) and writes the tables."""
-    prep = prepare(cfg.base, pipeline or out / "pipeline")
-    if len(prep.demos) < cfg.num_demos:
-        raise ValueError(f"{len(prep.demos)} validated demos; the study needs num_demos = "
-                         f"{cfg.num_demos}")
-    demos = prep.demos[: cfg.num_demos]
-    rows = []
-    for head in shard_jobs(HEADS, shard):  # a head's seeds train together (vmapped)
-        rows += train_and_evaluate(cfg.base, prep, head, cfg.seeds, cfg.epochs, cfg.eval_every,
+    """The study into ``out``; ``pipeline``: the root of the prepared folders (one per method,
+    dexjax.study.method_pipeline; default ``out/pipeline``). With ``shard`` ("I/N") only that
+    worker's policies are trained and nothing is aggregated; a later run without it trains
+    whatever is missing (resuming) and writes the tables."""
+    methods = check_methods(cfg.methods)
+    record = study_record(cfg, methods, "noise_robustness")
+    check_study_folder(out, record)
+    write_study_config(out, record)
+    root = pipeline or out / "pipeline"
+    rows, pipelines = [], {}
+    jobs = [(m, head) for m in methods for head in HEADS]  # a head's seeds train together
+    for method, head in shard_jobs(jobs, shard):
+        base = apply_method(cfg.base, method)
+        pipelines[method] = method_pipeline(root, method)
+        prep = prepare(base, pipelines[method])
+        if len(prep.demos) < cfg.num_demos:
+            raise ValueError(f"{len(prep.demos)} validated demos; the study needs num_demos = "
+                             f"{cfg.num_demos}")
+        folder = method_folder(out, method)
+        rows += train_and_evaluate(base, prep, head, cfg.seeds, cfg.epochs, cfg.eval_every,
                                    cfg.noise_levels,
-                                   [out / f"policy_{head}_seed{seed}" for seed in cfg.seeds],
-                                   demos=demos, **{S.NUM_DEMOS: cfg.num_demos})
+                                   [folder / f"policy_{head}_seed{seed}" for seed in cfg.seeds],
+                                   demos=prep.demos[: cfg.num_demos],
+                                   **{S.NUM_DEMOS: cfg.num_demos, S.METHOD: method})
     if shard:
         return None
     rd = ResultsDir(out)
-    rd.write_config(cfg, study="noise_robustness", pipeline=str(pipeline or out / "pipeline"))
-    agg = aggregate(rows, by=(S.HEAD, S.EPOCH, S.NOISE))
+    agg = aggregate(rows, by=(S.METHOD, S.EPOCH_UNIT, S.HEAD, S.EPOCH, S.NOISE))
     rd.write_table(S.EPISODES_TABLE.name, rows)
     rd.write_table(S.AGGREGATE_TABLE.name, agg)
-    summary = {}
-    for noise in cfg.noise_levels:
-        final = [r for r in rows
-                 if r[S.EPOCH] == cfg.epochs and r[S.NOISE] == noise and not r[S.NAN]]
-        lat = [r[S.FINAL_DIST] for r in final if r[S.HEAD] == "latent"]
-        dirc = [r[S.FINAL_DIST] for r in final if r[S.HEAD] == "direct"]
-        red, lo, hi = reduction_ci(lat, dirc)
-        summary[f"reduction_pct_noise{noise:g}"] = {"mean": red, "lo": lo, "hi": hi,
-                                                    "latent_episodes": len(lat),
-                                                    "direct_episodes": len(dirc)}
+    summary = summarise_methods(rows, methods, pipelines)
     rd.write_summary(summary)
-    _plot(agg, rd.figure_path("error_vs_epochs"))
+    for method, mine in split_rows(agg, S.METHOD).items():
+        ax = study_curves(mine, f"noise robustness, method {method}", len(cfg.seeds))
+        savefig(ax.figure, rd.figure_path(f"error_vs_epochs_{method}"), dpi=120)
+        pyplot().close(ax.figure)
     print(format_table(agg))
-    print(summary)
+    print(json.dumps({m: s["reduction"] for m, s in summary.items()}, indent=1))
     return summary
-
-
-def _plot(agg: list[dict], path: Path) -> None:
-    from dexjax.analysis.plots import error_vs_epochs
-
-    ax = error_vs_epochs(agg, value=S.FINAL_DIST, group=(S.HEAD, S.NOISE),
-                         band=(S.FINAL_DIST_LO, S.FINAL_DIST_HI))
-    ax.figure.savefig(path, dpi=120, bbox_inches="tight")
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="results/noise_robustness")
-    p.add_argument("--scale", default="default", choices=("tiny", "default", "paper"))
+    p.add_argument("--scale", default="default", choices=SCALES)
     p.add_argument("--prepare-only", action="store_true",
                    help="stop after the prior, the VAE and the demos (a later run resumes)")
     p.add_argument("--pipeline", default="",
-                   help="the prepared folder (prior, VAE, demos) to use (default: OUT/pipeline)")
+                   help="the root of the prepared folders (prior, VAE, demos; one per method) "
+                   "(default: OUT/pipeline)")
     p.add_argument("--shard", default="",
                    help="I/N: train only this worker's policies, aggregate nothing")
     add_dataclass_args(p, NoiseRobustnessConfig)
@@ -118,13 +132,22 @@ def main(argv: list[str] | None = None) -> int:
         base=quickstart_config(args.scale))
     if args.scale == "tiny":
         base = dataclasses.replace(base, num_demos=min(base.base.demos.num, 4), epochs=10,
-                                   eval_every=5, seeds=(0,))
-    cfg = dataclass_from_args(base, args)
+                                   eval_every=5, seeds=(0, 1))
+    try:
+        cfg = dataclass_from_args(base, args)
+        check_base_flags(cfg.base, given_fields(cfg.base, args, "base."), cfg.methods)
+    except UsageError as e:
+        p.error(str(e))
     pipeline = Path(args.pipeline) if args.pipeline else None
     if args.prepare_only:
-        prepare(cfg.base, pipeline or Path(args.out) / "pipeline")
+        for method in check_methods(cfg.methods):
+            prepare(apply_method(cfg.base, method),
+                    method_pipeline(pipeline or Path(args.out) / "pipeline", method))
         return 0
-    run(cfg, Path(args.out), pipeline, args.shard)
+    try:
+        run(cfg, Path(args.out), pipeline, args.shard)
+    except UsageError as e:
+        p.error(str(e))
     return 0
 
 

@@ -264,7 +264,7 @@ def test_error_curves_bands_and_lines(plt):
 def test_comparison_bars_heights_and_error_bars(plt):
     from dexjax.analysis import plots
 
-    agg = [{"config": h, "noise": n, "final_dist_m": d, "final_dist_m_lo": d - 0.01,
+    agg = [{"head": h, "noise": n, "final_dist_m": d, "final_dist_m_lo": d - 0.01,
             "final_dist_m_hi": d + 0.02}
            for h, n, d in (("latent", 0.0, 0.05), ("direct", 1.0, 0.12))]
     ax = plots.comparison_bars(agg)

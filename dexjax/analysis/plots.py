@@ -195,21 +195,48 @@ def error_vs_num_demos(rows: Rows, value: str = S.FINAL_DIST,
     return error_curves(rows, S.NUM_DEMOS, value, group, **kwargs)
 
 
-def comparison_bars(rows: Rows, ax: Any = None) -> Any:
-    """The quickstart's comparison: the final distance to the goal (cm, mean with its 95%
-    bootstrap CI) per policy head (``config``) and noise level, one bar each, from aggregate rows
-    (dexjax.schema.AGGREGATE_TABLE)."""
+def study_curves(rows: Rows, title: str, seeds: int, x: str = S.EPOCH, ax: Any = None) -> Any:
+    """A study's figure: the final distance to the goal (cm) against ``x`` (epochs, labelled
+    with the rows' epoch unit; or num_demos), one line per head and noise level, the band its
+    seed-level 95% interval; from aggregate rows of one method (dexjax.schema.AGGREGATE_TABLE).
+    The title says what is drawn and over how many seeds and episodes."""
     frame = _frame(rows)
-    require(frame, S.CONFIG, S.NOISE, S.FINAL_DIST, S.FINAL_DIST_LO, S.FINAL_DIST_HI)
+    require(frame, x, S.HEAD, S.NOISE, S.FINAL_DIST, S.FINAL_DIST_LO, S.FINAL_DIST_HI,
+            S.EPISODES)
+    cm = frame.copy()
+    for c in (S.FINAL_DIST, S.FINAL_DIST_LO, S.FINAL_DIST_HI):
+        cm[c] = cm[c].astype(float) * 100
+    ax = error_curves(cm, x, S.FINAL_DIST, (S.HEAD, S.NOISE), ax=ax,
+                      band=(S.FINAL_DIST_LO, S.FINAL_DIST_HI))
+    ax.set_ylabel("final distance to goal (cm)")
+    if x == S.EPOCH and S.EPOCH_UNIT in frame:
+        units = {"act": "ACT: one window per demo", "windows": "every window of every demo"}
+        unit = str(frame[S.EPOCH_UNIT].iloc[0])
+        ax.set_xlabel(f"epochs ({units.get(unit, unit)})")
+    episodes = int(frame[S.EPISODES].iloc[0])
+    ax.set_title(f"{title}\nmean over {seeds} training seeds x {episodes // seeds} episodes; "
+                 "band: seed-level 95% interval", fontsize=9)
+    return ax
+
+
+def comparison_bars(rows: Rows, ax: Any = None, seeds: int | None = None) -> Any:
+    """The quickstart's comparison: the final distance to the goal (cm, mean with its 95%
+    interval) per policy head and noise level, one bar each, from aggregate rows
+    (dexjax.schema.AGGREGATE_TABLE); ``seeds``: the training seeds the interval is over (for the
+    title)."""
+    frame = _frame(rows)
+    require(frame, S.HEAD, S.NOISE, S.FINAL_DIST, S.FINAL_DIST_LO, S.FINAL_DIST_HI)
     ax = axes_or_new(ax, figsize=(6.0, 3.5))
     mean = frame[S.FINAL_DIST].to_numpy(float) * 100
     lo = frame[S.FINAL_DIST_LO].to_numpy(float) * 100
     hi = frame[S.FINAL_DIST_HI].to_numpy(float) * 100
-    labels = [f"{c}\nnoise {n:g}" for c, n in zip(frame[S.CONFIG], frame[S.NOISE])]
+    labels = [f"{c}\nnoise {n:g}" for c, n in zip(frame[S.HEAD], frame[S.NOISE])]
     ax.bar(labels, mean, yerr=[mean - lo, hi - mean], capsize=4,
-           color=["C0" if c == "latent" else "C1" for c in frame[S.CONFIG]])
+           color=["C0" if c == "latent" else "C1" for c in frame[S.HEAD]])
     ax.set_ylabel("final distance to goal (cm)")
-    ax.set_title("latent vs direct policy, 95% bootstrap CI")
+    over = (f"{seeds} training seeds x {int(frame[S.EPISODES].iloc[0]) // seeds} episodes, "
+            "seed-level 95% interval" if seeds and S.EPISODES in frame else "95% interval")
+    ax.set_title(f"final distance per head and noise level\n({over})", fontsize=9)
     ax.figure.tight_layout()
     return ax
 

@@ -23,14 +23,20 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dexjax.configs import UsageError, given_fields
     from dexjax.hand.model import REAL_SEQUENCE, asset_path
     from dexjax.pipeline import run_quickstart
-    from dexjax.presets import quickstart_config
+    from dexjax.presets import apply_method, check_method_flags, quickstart_config
 
     base = quickstart_config(args.scale or "default")
     if not base.real_sequence:  # the real sequence shipped with dexjax (assets/data/)
         base = dataclasses.replace(base, real_sequence=str(asset_path(REAL_SEQUENCE)))
-    cfg = dataclass_from_args(base, args)
+    try:  # the method word first (an unknown one is refused), then the flags, which it forbids
+        base = apply_method(base, args.method or "default")
+        cfg = dataclass_from_args(base, args)
+        check_method_flags(cfg, given_fields(cfg, args), cfg.method)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     t0 = time.perf_counter()
     run_quickstart(cfg, args.out)
     print(f"\nquickstart finished in {time.perf_counter() - t0:.0f} s; results in {args.out}")

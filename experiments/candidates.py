@@ -1,0 +1,81 @@
+"""The candidate fixes of the latent head's swing, each a noise-robustness study of its own.
+
+Every candidate is the same study (experiments/noise_robustness.py: 15 demos, both heads, the
+same seeds, episodes, epochs and evaluation epochs) with a few --base flags: the settings of both
+heads alike. ``flags NAME`` prints a candidate's flags (experiments/candidates_gpu.sh runs them);
+``table DIR`` reads each candidate's study folder DIR/<name>/summary.json and prints the table of
+docs/results.md: per candidate and head, the noisy final distance at every evaluated epoch, the
+stability metrics, the reduction at the last epoch with its seed-level interval.
+
+    python experiments/candidates.py flags ema
+    python experiments/candidates.py table results/candidates
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ACT_UNIT = ["--base.policy-train.epoch-unit", "act"]
+CANDIDATES: dict[str, list[str]] = {
+    # today's recipe counted in ACT's unit: constant lr 1e-4, batch 64 (one step of 15 windows)
+    "constant": ACT_UNIT,
+    # an exponential moving average of the weights, evaluated (diffusion policy, robomimic)
+    "ema": [*ACT_UNIT, "--base.policy-train.ema-decay", "0.99"],
+    # linear warm-up, then cosine decay of the lr to its end
+    "cosine": [*ACT_UNIT, "--base.policy-train.lr-schedule", "cosine",
+               "--base.policy-train.warmup-steps", "50"],
+    "ema_cosine": [*ACT_UNIT, "--base.policy-train.ema-decay", "0.99",
+                   "--base.policy-train.lr-schedule", "cosine",
+                   "--base.policy-train.warmup-steps", "50"],
+    # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
+    "act_recipe": [*ACT_UNIT, "--base.policy-train.batch-size", "8",
+                   "--base.policy-train.lr", "1e-5"],
+}
+"""Candidate name -> the --base flags it adds to the noise-robustness study."""
+
+
+def candidate_table(root: Path) -> str:
+    """The markdown table of every candidate folder under ``root`` that has a summary.json."""
+    lines = ["| candidate | method | head | noisy final distance (cm) per evaluated epoch | "
+             "stability: mean jump of final distance (cm) / success (points) | reduction at "
+             "the last epoch, noisy [95%] |", "|---|---|---|---|---|---|"]
+    for name in CANDIDATES:
+        path = root / name / "summary.json"
+        if not path.exists():
+            continue
+        for method, s in json.loads(path.read_text()).items():
+            noisy = max(s["reduction"], key=lambda k: float(k.removeprefix("noise")))
+            last = max(s["reduction"][noisy], key=int)
+            red = s["reduction"][noisy][last]
+            for head, rates in s["rates"].items():
+                curve = rates[noisy]
+                dists = " / ".join(f"{100 * curve[e]['final_dist']['mean']:.1f}"
+                                   for e in sorted(curve, key=int))
+                stab = s["stability"][head][noisy]
+                lines.append(f"| {name} | {method} | {head} | {dists} | "
+                             f"{100 * stab['final_dist_jump']:.2f} / "
+                             f"{100 * stab['success_jump']:.1f} | "
+                             f"{100 * red['mean']:+.0f}% [{100 * red['lo']:+.0f}, "
+                             f"{100 * red['hi']:+.0f}] |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    f = sub.add_parser("flags", help="print a candidate's --base flags")
+    f.add_argument("name", choices=sorted(CANDIDATES))
+    t = sub.add_parser("table", help="the candidate table of the study folders under DIR")
+    t.add_argument("dir")
+    args = p.parse_args(argv)
+    if args.what == "flags":
+        print(" ".join(CANDIDATES[args.name]))
+    else:
+        print(candidate_table(Path(args.dir)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,155 @@
+"""The studies' machinery (dexjax.study, experiments/noise_robustness.py and num_demos.py): method
+words, refused flags, a folder that stays one study, and summary.json's keys for every method.
+
+Training and the pipeline are replaced by synthetic episode rows (the statistics on them are
+dexjax.stats', tested in test_stats.py); the real tiny study is what the README's command runs.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+
+import numpy as np
+import pytest
+from conftest import REPO
+
+from dexjax import schema as S
+from dexjax.presets import PAPER_SETTINGS, apply_method, quickstart_config
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+noise_robustness = _load("noise_robustness")
+num_demos = _load("num_demos")
+
+
+def fake_rows(head, seeds, epochs, eval_every, noise_levels, method, k=4):
+    """Episode rows as train_and_evaluate returns them: latent 20% closer than direct."""
+    rng = np.random.default_rng(len(head))
+    rows = []
+    for seed in seeds:
+        for epoch in range(eval_every, epochs + 1, eval_every):
+            for noise in noise_levels:
+                for ep in range(k):
+                    d = (0.05 if head == "latent" else 0.0625) * (1 + 0.1 * rng.standard_normal())
+                    rows.append({S.CONFIG: f"noise{noise:g}", S.SEED: seed, S.EPISODE: ep,
+                                 S.FINAL_DIST: d, S.SUCCESS: d < 0.055, S.LIFTED: True,
+                                 S.NAN: False, S.NOISE: noise, S.HEAD: head, S.EPOCH: epoch,
+                                 S.TRAIN_SEED: seed, S.METHOD: method, S.EPOCH_UNIT: "act",
+                                 S.STEPS: epoch * 2, S.SAMPLES: epoch * 15})
+    return rows
+
+
+@pytest.fixture
+def fake_study(monkeypatch, tmp_path):
+    """Both experiments with prepare and train_and_evaluate replaced; returns the calls made."""
+    calls = []
+
+    def prepare(cfg, out, *a, **k):
+        (out / "vae").mkdir(parents=True, exist_ok=True)
+        (out / "vae" / "summary.json").write_text(json.dumps(
+            {S.STEP: 10, S.VAL_RECON: 0.1, S.VAL_JOINT_RAD: 0.02, S.VAL_WRIST_DIST_MM: 3.0,
+             S.VAL_ROT_DEG: 1.0}))
+        (out / "vae_cover.json").write_text(json.dumps({"replay": {"lifted": 1.0}}))
+        return type("Prep", (), {"demos": list(range(6)), "vae_dir": out / "vae",
+                                 "env_cfg": None})()
+
+    def train(base, prep, head, seeds, epochs, eval_every, noise_levels, outs, demos=None,
+              log=print, **columns):
+        calls.append((base, head, columns))
+        return fake_rows(head, seeds, epochs, eval_every, noise_levels, columns[S.METHOD])
+
+    for mod in (noise_robustness, num_demos):
+        monkeypatch.setattr(mod, "prepare", prepare)
+        monkeypatch.setattr(mod, "train_and_evaluate", train)
+    return calls
+
+
+def test_noise_study_summary_has_every_key_for_both_methods(fake_study, tmp_path):
+    out = tmp_path / "R"
+    noise_robustness.main(["--scale", "tiny", "--methods", "default", "paper", "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"default", "paper"}
+    for method in ("default", "paper"):
+        s = summary[method]
+        for key in ("reduction", "noise_increase", "epochs_to_accuracy", "ci", "nan_episodes",
+                    "vae"):
+            assert key in s, (method, key)
+        assert set(s["reduction"]) == {"noise0", "noise1"}
+        assert set(s["reduction"]["noise1"]) == {"5", "10"}  # every evaluated epoch
+        assert s["reduction"]["noise1"]["10"]["seeds"] == 2
+        assert s["ci"] == "seed-level two-level bootstrap, 2 seeds"
+        assert s["vae"]["held_out"][S.VAL_WRIST_DIST_MM] == 3.0 and "cover" in s["vae"]
+    # each method trained both heads on its own settings, rows tagged with the method word
+    methods = {(c[2][S.METHOD], c[1]) for c in fake_study}
+    assert methods == {(m, h) for m in ("default", "paper") for h in ("latent", "direct")}
+    paper_base = next(c[0] for c in fake_study if c[2][S.METHOD] == "paper")
+    assert paper_base.policy_train.epoch_unit == "act" and paper_base.eval.blend == "none"
+    config = json.loads((out / "config.json").read_text())
+    assert config["methods"] == ["default", "paper"]
+    assert config["method_settings"]["paper"]["policy_train.lr"] == 1e-5
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == ["error_vs_epochs_default.png", "error_vs_epochs_paper.png"]
+
+
+def test_demos_study_summary_per_number_of_demos(fake_study, tmp_path):
+    out = tmp_path / "D"
+    num_demos.main(["--scale", "tiny", "--methods", "paper", "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["paper"]["by_num_demos"]) == {"2", "4"}
+    assert "reduction" in summary["paper"]["by_num_demos"]["4"]
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--base.policy-train.epochs", "5"], ["--base.policy-train.epochs", "--epochs"]),
+    (["--base.eval.noise", "0.5"], ["--base.eval.noise", "--noise-levels"]),
+    (["--base.seeds", "3"], ["--base.seeds", "--seeds"]),
+    (["--methods", "paper", "--base.policy-train.lr", "0.001"],
+     ["--base.policy-train.lr", "--method paper", "1e-05"]),
+    (["--methods", "default", "default"], ["distinct"]),
+    (["--methods", "papr"], ["'papr'", "default", "paper"]),
+])
+def test_refused_flags_name_themselves_and_write_nothing(flags, words, fake_study, tmp_path,
+                                                         capsys):
+    out = tmp_path / "R"
+    with pytest.raises(SystemExit) as e:
+        noise_robustness.main(["--scale", "tiny", *flags, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert e.value.code == 2 and all(w in err for w in words), err
+    assert not out.exists() and not fake_study
+
+
+def test_a_study_folder_refuses_other_settings_and_keeps_its_own(fake_study, tmp_path, capsys):
+    out = tmp_path / "R"
+    noise_robustness.main(["--scale", "tiny", "--out", str(out)])
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for flags, word in ((["--methods", "paper"], "methods"),
+                        (["--base.policy-train.epoch-unit", "act"], "epoch_unit"),
+                        (["--base.policy-train.ema-decay", "0.9"], "ema_decay")):
+        with pytest.raises(SystemExit) as e:
+            noise_robustness.main(["--scale", "tiny", *flags, "--out", str(out)])
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert e.value.code == 2 and "other settings" in err and word in err, err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    noise_robustness.main(["--scale", "tiny", "--out", str(out)])  # the same settings resume
+
+
+def test_the_paper_method_sets_what_it_records():
+    cfg = apply_method(quickstart_config("tiny"), "paper")
+    assert cfg.method == "paper"
+    for path, value in PAPER_SETTINGS.items():
+        obj = cfg
+        for name in path.split("."):
+            obj = getattr(obj, name)
+        assert obj == value, path
+    assert cfg.policy_train.policy.object_dim == 7 and cfg.vae.chunk_frame == "absolute"
+    with pytest.raises(ValueError, match="'act'.*expected one of"):
+        apply_method(quickstart_config("tiny"), "act")
