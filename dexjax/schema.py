@@ -56,8 +56,8 @@ FINAL_DIST = Column("final_dist_m", "m", "distance from the cube's final positio
 SUCCESS = Column("success", "bool", "the episode lifted the cube to within the task's success "
                  "threshold of the goal (False for a NaN episode)")
 LIFTED = Column("lifted", "bool", "the cube left the table")
-NAN = Column("nan", "bool", "the simulation went NaN; such an episode is counted apart and never "
-             "averaged in")
+NAN = Column("nan", "bool", "the simulation went NaN; such an episode is counted apart, left out "
+             "of every mean of a value (final distance, motion) and a failure in every rate")
 NOISE = Column("noise", "x sigma", "observation-noise scale of the evaluation (0: clean)")
 BACKEND = Column("backend", "", "simulator: 'mjx' (vmapped, GPUs) or 'c' (C MuJoCo, CPUs)")
 REAL_ROBOT = Column("real_robot", "bool", "the commanded actions were fed back as robot state "
@@ -93,23 +93,28 @@ COMPONENT = Column("component", "", "which observations the noise reaches: 'all'
 
 EPISODES = Column("episodes", "count", "episodes in the group, NaN ones included")
 NAN_EPISODES = Column("nan_episodes", "count", "episodes of the group that went NaN (left out "
-                      "of every mean)")
-SUCCESS_RATE = Column("success_rate", "fraction", "mean of success over the group's episodes "
-                      "that did not go NaN")
-LIFTED_RATE = Column("lifted_rate", "fraction", "mean of lifted over the group's episodes that "
-                     "did not go NaN")
+                      "of the final-distance and motion means; failures in the rates)")
+SUCCESS_RATE = Column("success_rate", "fraction", "successes over ALL the group's episodes: an "
+                      "episode that went NaN counts as a failure (dexjax.stats.rate)")
+LIFTED_RATE = Column("lifted_rate", "fraction", "lifted episodes over ALL the group's episodes: "
+                     "an episode that went NaN counts as a failure (dexjax.stats.rate)")
+
+BOOTSTRAP_INTERVAL = ("95% percentile-bootstrap interval (two-level over training seeds when the "
+                      "group holds several: dexjax.stats.seed_bootstrap; else over episodes)")
+WILSON_INTERVAL = ("95% Wilson score interval over all the group's episodes, NaN ones as "
+                   "failures (dexjax.stats.wilson)")
 
 
-def interval(col: Column) -> tuple[Column, Column]:
-    """The columns of the 95% percentile-bootstrap interval of an aggregated column:
+def interval(col: Column, kind: str = BOOTSTRAP_INTERVAL) -> tuple[Column, Column]:
+    """The columns of the interval (``kind``: its description) of an aggregated column:
     ``<col>_lo`` and ``<col>_hi``, in its unit."""
-    return tuple(Column(f"{col}_{end}", col.unit, f"{word} bound of the 95% bootstrap interval "
-                        f"of {col}") for end, word in (("lo", "lower"), ("hi", "upper")))
+    return tuple(Column(f"{col}_{end}", col.unit, f"{word} bound of the {kind} of {col}")
+                 for end, word in (("lo", "lower"), ("hi", "upper")))
 
 
 FINAL_DIST_LO, FINAL_DIST_HI = interval(FINAL_DIST)
-SUCCESS_RATE_LO, SUCCESS_RATE_HI = interval(SUCCESS_RATE)
-LIFTED_RATE_LO, LIFTED_RATE_HI = interval(LIFTED_RATE)
+SUCCESS_RATE_LO, SUCCESS_RATE_HI = interval(SUCCESS_RATE, WILSON_INTERVAL)
+LIFTED_RATE_LO, LIFTED_RATE_HI = interval(LIFTED_RATE, WILSON_INTERVAL)
 AGGREGATED = ((FINAL_DIST, FINAL_DIST), (SUCCESS, SUCCESS_RATE), (LIFTED, LIFTED_RATE))
 """(episode column, its aggregate column) for every column an episode aggregate averages."""
 
@@ -232,7 +237,7 @@ EPISODES_TABLE = TableSpec(
     "episodes", "one closed-loop episode (evaluate, the quickstart's eval/ and policy runs, every "
     "study)", EPISODE_COLUMNS + MOTION_COLUMNS + CONDITION_COLUMNS)
 AGGREGATE_TABLE = TableSpec(
-    "aggregate", "one group of episodes (its condition columns), means with 95% bootstrap "
+    "aggregate", "one group of episodes (its condition columns), means and rates with 95% "
     "intervals", (CONFIG, *CONDITION_COLUMNS, *AGGREGATE_COLUMNS, *MOTION_COLUMNS))
 CURVES_TABLE = TableSpec(
     "curves", "one noise level of one policy's robustness curve (experiments/noise_curves.py)",

@@ -3,9 +3,11 @@ without observation noise, up to 1200 epochs, 15 demos).
 
 Every ``eval_every`` epochs each policy runs ``episodes`` closed-loop episodes per noise level;
 one table row per episode (head, train seed, epoch, noise, final distance, success, lifted, NaN).
-Writes tables/episodes.csv, tables/aggregate.csv (mean and 95% bootstrap CI per head x epoch x
-noise), figures/error_vs_epochs.png and summary.json (the final-epoch reduction of the latent
-policy's error against the direct one, with its CI).
+Writes tables/episodes.csv, tables/aggregate.csv (per head x epoch x noise: means and rates with
+95% CIs, seed-level for the final distance, Wilson for the rates), figures/error_vs_epochs.png
+and summary.json (the last evaluated epoch's reduction of the latent policy's error against the
+direct one, 1 - latent / direct, per noise level, paired on the same episodes, with its
+seed-level CI: dexjax.stats.paired_reductions).
 
     python experiments/noise_robustness.py --out results/noise_robustness            # CPU, small
     python experiments/noise_robustness.py --scale paper --out results/noise_paper   # one GPU
@@ -19,10 +21,11 @@ from pathlib import Path
 
 from dexjax import schema as S
 from dexjax.configs import add_dataclass_args, dataclass_from_args
-from dexjax.evaluate.metrics import aggregate, format_table, reduction_ci
+from dexjax.evaluate.metrics import aggregate, format_table
 from dexjax.pipeline import prepare, shard_jobs, train_and_evaluate
 from dexjax.presets import HEADS, QuickstartConfig, quickstart_config
 from dexjax.results import ResultsDir
+from dexjax.stats import paired_reductions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,16 +80,10 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
     agg = aggregate(rows, by=(S.HEAD, S.EPOCH, S.NOISE))
     rd.write_table(S.EPISODES_TABLE.name, rows)
     rd.write_table(S.AGGREGATE_TABLE.name, agg)
-    summary = {}
-    for noise in cfg.noise_levels:
-        final = [r for r in rows
-                 if r[S.EPOCH] == cfg.epochs and r[S.NOISE] == noise and not r[S.NAN]]
-        lat = [r[S.FINAL_DIST] for r in final if r[S.HEAD] == "latent"]
-        dirc = [r[S.FINAL_DIST] for r in final if r[S.HEAD] == "direct"]
-        red, lo, hi = reduction_ci(lat, dirc)
-        summary[f"reduction_pct_noise{noise:g}"] = {"mean": red, "lo": lo, "hi": hi,
-                                                    "latent_episodes": len(lat),
-                                                    "direct_episodes": len(dirc)}
+    last = max(r[S.EPOCH] for r in rows)  # the final evaluated epoch
+    summary = {S.EPOCH: last, "reduction": {noise: by_epoch[str(last)] for noise, by_epoch in
+                                            paired_reductions(rows, heads=HEADS).items()},
+               "ci": f"seed-level two-level bootstrap, {len(cfg.seeds)} seeds"}
     rd.write_summary(summary)
     _plot(agg, rd.figure_path("error_vs_epochs"))
     print(format_table(agg))

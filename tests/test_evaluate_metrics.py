@@ -1,7 +1,7 @@
-"""Episode rows and bootstrap aggregates against a brute-force bootstrap, scipy and a bootstrap
-written in the test; the schema's round trip through the results writer and pandas."""
+"""Episode rows and their aggregates against numpy, scipy's Wilson interval and a bootstrap
+written in the test; the schema's round trip through the results writer and pandas. (The
+bootstraps themselves: tests/test_stats.py.)"""
 
-import itertools
 import math
 
 import numpy as np
@@ -10,51 +10,8 @@ import pytest
 import scipy.stats
 
 from dexjax import schema as S
-from dexjax.evaluate.metrics import (
-    aggregate,
-    bootstrap_ci,
-    episode_rows,
-    format_table,
-    reduction_ci,
-)
-
-
-def exact_bootstrap_quantiles(x, q):
-    """Every one of the n^n equally likely resamples: the exact bootstrap distribution of the
-    mean, and its quantiles (the limit of the Monte-Carlo percentile bootstrap)."""
-    n = len(x)
-    means = np.array(
-        [np.mean([x[i] for i in idx]) for idx in itertools.product(range(n), repeat=n)]
-    )
-    return np.quantile(means, q)
-
-
-def test_bootstrap_against_brute_force():
-    x = np.array([0.3, 1.1, 0.2, 2.5, 0.9, 0.4])
-    exact = exact_bootstrap_quantiles(x, [0.025, 0.975])
-    mean, lo, hi = bootstrap_ci(x, resamples=200_000, seed=1)
-    assert mean == pytest.approx(x.mean())
-    np.testing.assert_allclose([lo, hi], exact, atol=0.02)
-
-
-def test_bootstrap_against_scipy():
-    x = np.random.default_rng(0).exponential(0.05, size=200)
-    ref = scipy.stats.bootstrap(
-        (x,), np.mean, confidence_level=0.9, n_resamples=20_000, method="percentile", random_state=0
-    ).confidence_interval
-    _, lo, hi = bootstrap_ci(x, level=0.9, resamples=20_000, seed=0)
-    se = x.std() / math.sqrt(len(x))
-    # two Monte-Carlo estimates of one interval: each quantile has an error of ~0.015 se
-    np.testing.assert_allclose([lo, hi], [ref.low, ref.high], atol=0.1 * se)
-
-
-def test_bootstrap_edge_cases():
-    assert all(math.isnan(v) for v in bootstrap_ci([]))
-    assert bootstrap_ci([0.7]) == (0.7, 0.7, 0.7)
-    with pytest.raises(ValueError, match="NaN"):
-        bootstrap_ci([1.0, float("nan")])
-    with pytest.raises(ValueError, match="level"):
-        bootstrap_ci([1.0], level=1.5)
+from dexjax.evaluate.metrics import aggregate, episode_rows, format_table
+from dexjax.stats import paired_reduction
 
 
 def test_rows_and_aggregate_report_nan_episodes_apart():
@@ -73,18 +30,20 @@ def test_rows_and_aggregate_report_nan_episodes_apart():
     a, b = agg
     assert (a["config"], a["episodes"], a["nan_episodes"]) == ("latent", 5, 2)
     assert a["final_dist_m"] == pytest.approx(np.mean([0.1, 0.2, 0.3]))
-    assert a["success_rate"] == pytest.approx(2 / 3) and a["lifted_rate"] == pytest.approx(1.0)
+    # episodes 2 and 3 went NaN: failures in both rates (2 of 5 succeed, 3 of 5 lifted)
+    assert a["success_rate"] == pytest.approx(2 / 5) and a["lifted_rate"] == pytest.approx(3 / 5)
     assert a["final_dist_m_lo"] <= a["final_dist_m"] <= a["final_dist_m_hi"]
     assert (b["config"], b["episodes"], b["nan_episodes"]) == ("direct", 2, 0)
     assert "latent" in format_table(agg, ["config", "episodes", "final_dist_m"])
 
 
-def test_reduction_ci():
+def test_paired_reduction_of_independent_heads():
+    """The study's reduction (paired, one seed) on independent samples, a NaN pair left out."""
     rng = np.random.default_rng(0)
     ours, base = rng.normal(0.02, 0.005, 300), rng.normal(0.1, 0.02, 300)
-    red, lo, hi = reduction_ci(ours, np.append(base, np.nan), resamples=4000)
-    assert red == pytest.approx(100 * (1 - ours.mean() / base.mean()))
-    assert lo < red < hi and 75 < lo and hi < 85
+    red, lo, hi = paired_reduction([ours], [np.append(base[:-1], np.nan)], n_resamples=4000)
+    assert red == pytest.approx(1 - ours[:-1].mean() / base[:-1].mean())
+    assert lo < red < hi and 0.75 < lo and hi < 0.85
 
 
 def _bootstrap_mean_interval(x, resamples, seed, level=0.95):
@@ -131,7 +90,9 @@ def test_schema_round_trip_through_the_writer_and_pandas(written):
 
 def test_aggregates_equal_numpy_and_a_bootstrap_written_here(written):
     """aggregate (the studies' tables) and dexjax.analysis.aggregate (pandas, on the table read
-    back) against numpy means over the finite episodes and the bootstrap above, same seed."""
+    back) against numpy means over the finite episodes and the bootstrap above, same seed; the
+    table's success rate over all 9 episodes (NaN: failure) with scipy's Wilson interval, the
+    column summary's over the non-NaN ones with the bootstrap."""
     from dexjax.analysis import aggregate as frame_aggregate
     from dexjax.analysis import load_results
 
@@ -145,12 +106,15 @@ def test_aggregates_equal_numpy_and_a_bootstrap_written_here(written):
         d = np.array([r["final_dist_m"] for r in mine])
         s = np.array([r["success"] for r in mine], float)
         want_d = (d.mean(), *_bootstrap_mean_interval(d, 500, 6))
-        want_s = (s.mean(), *_bootstrap_mean_interval(s, 500, 6))
+        want_s = (s.mean(), *_bootstrap_mean_interval(s, 500, 6))  # the column summary's
+        k = sum(r["success"] for r in rows if r["head"] == head)  # a NaN episode: a failure
+        wilson = scipy.stats.binomtest(k, 9).proportion_ci(method="wilson")
         a = agg[head]
         np.testing.assert_allclose([a["final_dist_m"], a["final_dist_m_lo"], a["final_dist_m_hi"]],
                                    want_d, rtol=1e-12)
         np.testing.assert_allclose([a["success_rate"], a["success_rate_lo"],
-                                    a["success_rate_hi"]], want_s, rtol=1e-12)
+                                    a["success_rate_hi"]], [k / 9, wilson.low, wilson.high],
+                                   rtol=1e-12)
         np.testing.assert_allclose(dist.loc[head, ["mean", "ci_lo", "ci_hi"]], want_d, rtol=1e-12)
         np.testing.assert_allclose(succ.loc[head, ["mean", "ci_lo", "ci_hi"]], want_s, rtol=1e-12)
         assert a["nan_episodes"] == dist.loc[head, "n_nan"] == (head == "direct")

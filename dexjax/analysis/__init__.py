@@ -22,7 +22,7 @@ from dexjax.analysis.results import (
     results_folder,
 )
 from dexjax.analysis.stats import aggregate
-from dexjax.evaluate.metrics import bootstrap_interval, relative_reduction
+from dexjax.stats import bootstrap_interval, relative_reduction
 
 __all__ = [
     "Results",

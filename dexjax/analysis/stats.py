@@ -2,10 +2,11 @@
 
 A row whose value is NaN, infinite or missing, or whose flag column (``nan`` in episode tables:
 the episode went NaN) is true, is never averaged in: it is counted in ``n_nan`` and left out of
-``mean`` and the interval. Each group is summarised by ``dexjax.evaluate.metrics.summarise`` (the
-one implementation of the bootstrap, ``bootstrap_interval``, every group seeded with ``seed``),
-so a group's numbers here equal those of the studies' aggregate tables for the same seed and
-resamples.
+``mean`` and the interval. Each group is summarised by ``dexjax.stats.summarise`` (the one
+implementation of the episode bootstrap, ``bootstrap_interval``, every group seeded with
+``seed``). A generic summary of one column: a bool column's mean leaves flagged rows out, where
+the aggregate tables' success_rate counts a NaN episode as a failure (``dexjax.stats.rate``), and
+its interval is the episode bootstrap, not the seed-level one (``dexjax.stats.seed_bootstrap``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import pandas as pd
 
 from dexjax import schema as S
 from dexjax.analysis.results import require, where
-from dexjax.evaluate.metrics import summarise
+from dexjax.stats import summarise
 
 SUMMARY_COLUMNS = (S.N, S.N_NAN, S.MEAN, S.STD, S.CI_LO, S.CI_HI)
 """The columns ``aggregate`` adds after the group keys."""

@@ -1,4 +1,4 @@
-"""dexjax.evaluate: the closed loop of Algorithm 1 (rollout.py), episode rows and bootstrap
+"""dexjax.evaluate: the closed loop of Algorithm 1 (rollout.py), episode rows and their
 aggregates (metrics.py), and the MJX / C MuJoCo glue (backends.py)."""
 
 from dexjax.evaluate.backends import (
@@ -14,10 +14,8 @@ from dexjax.evaluate.backends import (
 )
 from dexjax.evaluate.metrics import (
     aggregate,
-    bootstrap_ci,
     episode_rows,
     format_table,
-    reduction_ci,
 )
 from dexjax.evaluate.rollout import RolloutCarry, Trace, rollout, rollout_python
 
@@ -27,7 +25,6 @@ __all__ = [
     "RolloutCarry",
     "Trace",
     "aggregate",
-    "bootstrap_ci",
     "env_config_for",
     "episode_rows",
     "evaluate_c",
@@ -36,7 +33,6 @@ __all__ = [
     "format_table",
     "make_mjx_episodes",
     "make_plan_fn",
-    "reduction_ci",
     "rollout",
     "rollout_python",
     "run_evaluation",

@@ -170,8 +170,8 @@ def break_scale(curve: Sequence[Mapping]) -> float | None:
     Args:
         curve: aggregate rows of one policy and component (dexjax.evaluate.metrics.aggregate:
             noise, success_rate, success_rate_lo, success_rate_hi), the clean row (noise 0)
-            included. A level whose episodes all went NaN has no success rate (nan) and does not
-            count as broken; nor does any level when the clean success_rate_lo is 0.
+            included. A level without a success rate (nan) does not count as broken; nor does any
+            level when the clean success_rate_lo is 0 (a NaN episode is a failure in the rate).
 
     Raises:
         ValueError: no noise-0 row, or several rows of one scale.
