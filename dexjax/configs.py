@@ -237,12 +237,20 @@ def get_path(cfg: Any, path: str) -> Any:
     return cfg
 
 
-def replace_path(cfg: T, path: str, value: Any) -> T:
-    """``cfg`` with the dotted field ``path`` of its nested dataclasses set to ``value``
-    (AttributeError naming the path when a field does not exist)."""
-    head, _, rest = path.partition(".")
-    if not any(f.name == head for f in dataclasses.fields(cfg)):
-        raise AttributeError(f"{type(cfg).__name__} has no field {head!r} (path {path!r})")
-    if not rest:
-        return dataclasses.replace(cfg, **{head: value})
-    return dataclasses.replace(cfg, **{head: replace_path(getattr(cfg, head), rest, value)})
+def replace_paths(cfg: T, changes: Mapping[str, Any], _prefix: str = "") -> T:
+    """``cfg`` with every dotted field of ``changes`` (``{"policy_train.lr": 1e-5, ...}``) set,
+    each nested dataclass rebuilt once with all its changes (so settings that must agree, e.g.
+    two chunk frames, are checked together). AttributeError naming a path that does not exist."""
+    own, nested = {}, {}
+    for path, value in changes.items():
+        head, _, rest = path.partition(".")
+        if not any(f.name == head for f in dataclasses.fields(cfg)):
+            raise AttributeError(f"{type(cfg).__name__} has no field {head!r} (path "
+                                 f"{_prefix + path!r})")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            own[head] = value
+    for head, sub in nested.items():
+        own[head] = replace_paths(getattr(cfg, head), sub, f"{_prefix}{head}.")
+    return dataclasses.replace(cfg, **own)

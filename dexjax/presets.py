@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from dexjax.configs import get_path, replace_path
+from dexjax.configs import get_path, replace_paths
 from dexjax.data.generator import GeneratorConfig
 from dexjax.evaluate.backends import EvalConfig
 from dexjax.models.policy import PolicyConfig
@@ -65,9 +65,7 @@ def method_settings(method: str) -> dict[str, Any]:
 def apply_method(cfg: QuickstartConfig, method: str) -> QuickstartConfig:
     """``cfg`` under the method word ``method`` (``method_settings``), recorded in its
     ``method`` field."""
-    for path, value in method_settings(method).items():
-        cfg = replace_path(cfg, path, value)
-    return dataclasses.replace(cfg, method=method)
+    return replace_paths(cfg, {**method_settings(method), "method": method})
 
 
 def check_method_flags(cfg: QuickstartConfig, given: list[str], method: str,

@@ -51,7 +51,7 @@ def candidate_table(root: Path) -> str:
             red = s["reduction"][noisy][last]
             for head, rates in s["rates"].items():
                 curve = rates[noisy]
-                dists = " / ".join(f"{100 * curve[e]['final_dist']['mean']:.1f}"
+                dists = " / ".join(f"{100 * curve[e]['final_dist_m']['mean']:.1f}"
                                    for e in sorted(curve, key=int))
                 stab = s["stability"][head][noisy]
                 lines.append(f"| {name} | {method} | {head} | {dists} | "

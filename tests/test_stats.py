@@ -215,7 +215,7 @@ def test_study_summary_structure_and_values():
     rows = _rows()
     s = study_summary(rows, n_resamples=300)
     assert set(s) == {"reduction", "noise_increase", "epochs_to_accuracy", "ci", "nan_episodes",
-                      "rates"}
+                      "rates", "stability"}
     assert s["ci"] == "seed-level two-level bootstrap, 3 seeds"
     entry = {"mean", "lo", "hi", "seeds", "episodes", "left_out"}
     assert set(s["reduction"]) == {"noise0", "noise1"}
@@ -288,3 +288,22 @@ def test_seed_level_aggregate_seed_interval_and_wilson_rates():
     finite = np.array([r[S.FINAL_DIST] for r in sub if not r[S.NAN]])
     assert (plain[S.FINAL_DIST_LO], plain[S.FINAL_DIST_HI]) == bootstrap_interval(
         finite, n_resamples=500, seed=3)
+
+
+def test_stability_on_a_hand_computed_swing():
+    from dexjax.stats import stability
+
+    # two seeds, three evaluations; seed means of distance: seed 0 0.1, 0.3, 0.2; seed 1 0.2,
+    # 0.2, 0.2 -> jumps |0.2|, |0.1|, 0, 0: mean 0.075; curve 0.15, 0.25, 0.2: best at 0, worst
+    # after it 0.25 / 0.15
+    dist = [[np.array([0.1, 0.1]), np.array([0.2, 0.2])],
+            [np.array([0.2, 0.4, np.nan]), np.array([0.2])],
+            [np.array([0.2]), np.array([0.1, 0.3])]]
+    success = [[np.array([1.0, 1.0]), np.array([0.0, 0.0])],
+               [np.array([0.0, 0.0, 0.0]), np.array([0.0])],
+               [np.array([1.0]), np.array([1.0, 0.0])]]
+    got = stability(dist, success)
+    assert got["final_dist_jump"] == pytest.approx(0.075)
+    assert got["success_jump"] == pytest.approx((1 + 1 + 0 + 0.5) / 4)
+    assert got["worst_after_best"] == pytest.approx(0.25 / 0.15)
+    assert np.isnan(stability(dist[:1], success[:1])["worst_after_best"])

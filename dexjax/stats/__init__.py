@@ -39,16 +39,14 @@ from dexjax.stats.intervals import (
     wilson,
 )
 from dexjax.stats.study import (
-    PAIRED_COLUMNS,
     STUDY_COLUMNS,
     epochs_to_accuracy,
-    paired_reductions,
     seed_level_aggregate,
+    stability,
     study_summary,
 )
 
 __all__ = [
-    "PAIRED_COLUMNS",
     "STUDY_COLUMNS",
     "Interval",
     "bootstrap_interval",
@@ -56,11 +54,11 @@ __all__ = [
     "finite_pairs",
     "paired_difference",
     "paired_reduction",
-    "paired_reductions",
     "rate",
     "relative_reduction",
     "seed_bootstrap",
     "seed_level_aggregate",
+    "stability",
     "study_summary",
     "summarise",
     "wilson",

@@ -117,9 +117,8 @@ def seed_level_aggregate(rows: Iterable[Mapping[str, Any]], by: Sequence[str],
 
 # ------------------------------------------------------------------ the summary of one study
 
-PAIRED_COLUMNS = (S.HEAD, S.TRAIN_SEED, S.EPOCH, S.NOISE, S.EPISODE, S.FINAL_DIST, S.NAN)
-"""The columns every row given to ``paired_reductions`` has."""
-STUDY_COLUMNS = (*PAIRED_COLUMNS, S.SUCCESS, S.LIFTED, S.STEPS, S.SAMPLES)
+STUDY_COLUMNS = (S.HEAD, S.TRAIN_SEED, S.EPOCH, S.NOISE, S.EPISODE, S.FINAL_DIST, S.NAN,
+                 S.SUCCESS, S.LIFTED, S.STEPS, S.SAMPLES)
 """The columns every row given to ``study_summary`` has."""
 
 Cell = dict[tuple, Mapping[str, Any]]
@@ -220,7 +219,8 @@ def study_summary(rows: Iterable[Mapping[str, Any]], heads: tuple[str, str] = ("
       "nan_episodes": {head: {n: NaN episodes over every epoch}};
       "rates": {head: {n: {e: {success: ``rate``, lifted: ``rate`` (NaN = failure, Wilson),
           final_dist_m: entry (``seed_bootstrap`` of the non-NaN episodes)}}}}
-          (dexjax.schema SUCCESS, LIFTED, FINAL_DIST).
+          (dexjax.schema SUCCESS, LIFTED, FINAL_DIST);
+      "stability": {head: {n: ``stability`` over the evaluated epochs}}.
 
     Raises:
       ValueError: no rows, a row without a column of ``STUDY_COLUMNS``, a head not in ``heads``,
@@ -259,19 +259,47 @@ def study_summary(rows: Iterable[Mapping[str, Any]], heads: tuple[str, str] = ("
                            for h in heads}
     out["rates"] = {h: {name[n]: {str(e): _rates(cells[h, n, e], dist[h, n, e], boot)
                                   for e in epochs} for n in noises} for h in heads}
+    out["stability"] = {h: {name[n]: stability([dist[h, n, e] for e in epochs],
+                                               [_successes(cells[h, n, e]) for e in epochs])
+                            for n in noises} for h in heads}
     return out
 
 
-def paired_reductions(rows: Iterable[Mapping[str, Any]],
-                      heads: tuple[str, str] = ("latent", "direct"), n_resamples: int = 2000,
-                      seed: int = 0) -> dict[str, dict[str, dict[str, Any]]]:
-    """``study_summary``'s "reduction" alone, from rows with only ``PAIRED_COLUMNS``:
-    {f"noise{level:g}": {str(epoch): entry}} (the same checks, the same numbers)."""
-    cells = _cells(rows, heads, PAIRED_COLUMNS)
-    dist = {k: _by_seed(c) for k, c in cells.items()}
-    name = {n: f"noise{n:g}" for n in sorted({k[1] for k in cells})}
-    return _reductions(dist, heads, name, sorted({k[2] for k in cells}),
-                       {"n_resamples": n_resamples, "seed": seed})
+def _successes(cell: Cell) -> list[np.ndarray]:
+    """SUCCESS per training seed (0/1; a NaN episode 0), in the order of ``_by_seed``."""
+    keys = sorted(cell)
+    seeds = dict.fromkeys(k[0] for k in keys)
+    return [np.asarray([float(bool(cell[k][S.SUCCESS]) and not bool(cell[k][S.NAN]))
+                        for k in keys if k[0] == s]) for s in seeds]
+
+
+def stability(dist: Sequence[list[np.ndarray]], success: Sequence[list[np.ndarray]]
+              ) -> dict[str, float]:
+    """How much one head's result swings between consecutive evaluations.
+
+    Args:
+      dist: per evaluated epoch (in order), per training seed, the final distances (m; NaN for a
+        NaN episode, left out of the seed's mean).
+      success: the same for success (0/1, a NaN episode 0).
+
+    Returns:
+      final_dist_jump (m) and success_jump (fraction): the mean over seeds and consecutive
+      epoch pairs of |seed mean at e+1 - seed mean at e|; worst_after_best: the largest ratio of
+      the seed-mean final distance (mean of the seeds' means) at an epoch after the one where it
+      is lowest to that lowest value (1.0 when the best is the last evaluation; NaN with fewer
+      than two epochs).
+    """
+    means = np.asarray([[np.nanmean(g) if np.isfinite(g).any() else np.nan for g in e]
+                        for e in dist])  # [E, S]
+    wins = np.asarray([[g.mean() if g.size else np.nan for g in e] for e in success])
+    if means.shape[0] < 2:
+        return {"final_dist_jump": math.nan, "success_jump": math.nan,
+                "worst_after_best": math.nan}
+    curve = np.nanmean(means, axis=1)
+    best = int(np.nanargmin(curve))
+    return {"final_dist_jump": float(np.nanmean(np.abs(np.diff(means, axis=0)))),
+            "success_jump": float(np.nanmean(np.abs(np.diff(wins, axis=0)))),
+            "worst_after_best": float(np.nanmax(curve[best:]) / curve[best])}
 
 
 def _reductions(dist: dict[tuple, list[np.ndarray]], heads: tuple[str, str],
