@@ -9,7 +9,9 @@ name changes in one place.
 Units: ``m`` metres, ``mm`` millimetres, ``rad`` radians, ``deg`` degrees, ``s`` seconds,
 ``nats``, ``x sigma`` (a factor on the paper's observation-noise sigmas: 2 deg joints, 5 mm
 positions, 1 deg orientations; dexjax.sim.noise), ``fraction`` (0..1), ``count``, ``bool``, and
-``""`` for labels (strings) and indices.
+``""`` for labels (strings) and indices. The policy diagnostics add ``latent units`` (the VAE's
+z), ``x posterior std`` (a latent distance in the frozen encoder's posterior stds), ``mm per unit
+z`` and ``mm per posterior std`` (the decoder's wrist sensitivity).
 
 Reading a table written before this schema (``check_columns``): a column under an old name is
 renamed through ``RENAMES`` (one entry per old name, with the reason); a column that is neither a
@@ -154,6 +156,73 @@ SEEDS_IN_PROGRAM = Column("seeds_in_program", "count", "seeds trained in the one
 COMPILE_S = Column("compile_s", "s", "compile time of the program")
 TRAIN_S = Column("train_s", "s", "run time of the program (all its seeds)")
 TRAIN_S_PER_SEED = Column("train_s_per_seed", "s", "train_s / seeds_in_program")
+
+# ---- policy diagnostics (dexjax.train.policy_diagnostics)
+# A trained policy on every window of a set of demos (no dropout, no observation noise): its
+# behaviour-cloning error, where the latent head's z lies in the frozen encoder's posterior of the
+# target, how far the decoder moves the wrist per unit of z, and how far the plan moves when the
+# policy's params move. Physical errors are averaged over windows and chunk frames (padded target
+# frames weighed as training weighs them, PolicyTrainConfig.loss_on_padding); they are the same in
+# the chunk frame as in the world (one anchor for both chunks). A row holds each per set of demos:
+# TRAIN_DIAGNOSTIC[col] / HELDOUT_DIAGNOSTIC[col]; latent-only columns are NaN for the direct head.
+NUM_WINDOWS = Column("num_windows", "count", "windows of the set (one per demo frame)")
+BC_JOINT_RAD = Column("bc_joint_rad", "rad", "behaviour-cloning error: mean |error| over the 16 "
+                      "hand joints of the planned chunk against its target chunk")
+BC_WRIST_MM = Column("bc_wrist_mm", "mm", "behaviour-cloning error: mean Euclidean wrist-position "
+                     "error of the planned chunk against its target chunk")
+BC_ROT_DEG = Column("bc_rot_deg", "deg", "behaviour-cloning error: mean geodesic wrist-rotation "
+                    "error of the planned chunk against its target chunk")
+BC_LOSS = Column("bc_loss", "normalised", "the behaviour-cloning loss as training computes it "
+                 "(tolerance-weighted MSE of normalised chunks; no dropout, no style KL)")
+Z_DIST_SIGMA = Column("z_dist_sigma", "x posterior std", "mean over windows of the RMS over latent "
+                      "dims of (z - mu) / sigma: the predicted z's distance from the frozen "
+                      "encoder's posterior N(mu, sigma^2) of the target chunk (latent head)")
+Z_BEYOND_3SIGMA = Column("z_beyond_3sigma", "fraction", "fraction of latent dims (over windows "
+                         "and dims) where |z - mu| > 3 sigma (latent head)")
+Z_NORM = Column("z_norm", "latent units", "mean ||z|| of the predicted latent (latent head)")
+MU_NORM = Column("mu_norm", "latent units", "mean ||mu|| of the encoder's posterior mean of the "
+                 "target chunks (latent head)")
+POSTERIOR_STD = Column("posterior_std", "latent units", "mean over windows and dims of the "
+                       "encoder's posterior std sigma of the target chunks (latent head)")
+FLOOR_JOINT_RAD = Column("floor_joint_rad", "rad", "as bc_joint_rad for decode(mu), the encoder "
+                         "mean's chunk: the floor a latent head reaching mu would have")
+FLOOR_WRIST_MM = Column("floor_wrist_mm", "mm", "as bc_wrist_mm for decode(mu) (latent head)")
+FLOOR_ROT_DEG = Column("floor_rot_deg", "deg", "as bc_rot_deg for decode(mu) (latent head)")
+FLOOR_LOSS = Column("floor_loss", "normalised", "as bc_loss for decode(mu) (latent head)")
+DECODER_MM_PER_Z = Column("decoder_mm_per_z", "mm per unit z", "the decoder's sensitivity at the "
+                          "predicted z: mean over windows of the RMS over chunk frames and random "
+                          "unit directions u of |d wrist position / dz . u| (= Frobenius norm of "
+                          "the frame's [3, D] Jacobian / sqrt(D)) (latent head)")
+DECODER_MM_PER_SIGMA = Column("decoder_mm_per_sigma", "mm per posterior std", "as "
+                              "decoder_mm_per_z for a step of one mean posterior std in every "
+                              "dim (random signs; the Jacobian's columns scaled by the set's mean "
+                              "sigma, not divided by sqrt(D)): how far a z_dist_sigma of 1 moves "
+                              "the hand to first order (latent head)")
+PARAM_SENS_MM = Column("param_sens_mm", "mm", "mean Euclidean move of the executed wrist "
+                       "positions of the plan (Algorithm 1's H actions) when the policy's params "
+                       "get a relative perturbation params * (1 + param_eps N(0, 1)), mean over "
+                       "windows, executed frames and a few draws (the VAE decoder stays frozen)")
+PARAM_EPS = Column("param_eps", "fraction", "the relative size of param_sens_mm's perturbation")
+POLICY_DIAGNOSTICS = (NUM_WINDOWS, BC_JOINT_RAD, BC_WRIST_MM, BC_ROT_DEG, BC_LOSS, Z_DIST_SIGMA,
+                      Z_BEYOND_3SIGMA, Z_NORM, MU_NORM, POSTERIOR_STD, FLOOR_JOINT_RAD,
+                      FLOOR_WRIST_MM, FLOOR_ROT_DEG, FLOOR_LOSS, DECODER_MM_PER_Z,
+                      DECODER_MM_PER_SIGMA, PARAM_SENS_MM)
+"""The diagnostics of one set of demos (the keys of the functions of policy_diagnostics)."""
+LATENT_DIAGNOSTICS = (Z_DIST_SIGMA, Z_BEYOND_3SIGMA, Z_NORM, MU_NORM, POSTERIOR_STD,
+                      FLOOR_JOINT_RAD, FLOOR_WRIST_MM, FLOOR_ROT_DEG, FLOOR_LOSS,
+                      DECODER_MM_PER_Z, DECODER_MM_PER_SIGMA)
+"""Those only the latent head has (NaN in a direct head's row)."""
+
+
+def _per_set(word: str, where: str) -> dict[Column, Column]:
+    return {c: Column(f"{word}_{c}", c.unit, f"{c.meaning}; on {where}")
+            for c in POLICY_DIAGNOSTICS}
+
+
+TRAIN_DIAGNOSTIC = _per_set("train", "the demos the policy was trained on")
+HELDOUT_DIAGNOSTIC = _per_set("heldout", "held-out demos")
+DIAGNOSTIC_COLUMNS = (PARAM_EPS, *TRAIN_DIAGNOSTIC.values(), *HELDOUT_DIAGNOSTIC.values())
+"""The columns of a diagnostics row (dexjax.train.policy_diagnostics.diagnostics_row)."""
 
 # retargeting
 FRAME = Column("frame", "", "frame index of the sequence")

@@ -50,6 +50,18 @@ def make_decoder(vae_cfg, vae_params, cfg: PolicyConfig | None = None,
     return decode
 
 
+def frame_errors(cfg: PolicyTrainConfig, tau: jax.Array, batch: Batch,
+                 weights: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """The loss's terms per chunk frame: (err [B, N], the weighted squared error of planned chunk
+    tau [B, N, A] against batch.target, mean over dims with weights [A] (None = ones); w [B, N],
+    the weight training gives each frame: 1, or 0 on padded target frames unless
+    ``cfg.loss_on_padding``). The loss is sum(err * w) / sum(w)."""
+    c = jnp.ones(tau.shape[-1], tau.dtype) if weights is None else weights
+    err = jnp.mean(c * (tau - batch.target) ** 2, axis=-1)
+    w = jnp.ones_like(err) if cfg.loss_on_padding else (~batch.target_pad).astype(err.dtype)
+    return err, w
+
+
 def policy_loss(
     params: Any,
     cfg: PolicyTrainConfig,
@@ -72,10 +84,7 @@ def policy_loss(
         train=train,
         rngs={"dropout": k_drop, "style": k_style},
     )
-    tau = chunk_from_prediction(pc, pred, decode)
-    c = jnp.ones(tau.shape[-1], tau.dtype) if weights is None else weights
-    err = jnp.mean(c * (tau - batch.target) ** 2, axis=-1)  # [B, N]
-    w = jnp.ones_like(err) if cfg.loss_on_padding else (~batch.target_pad).astype(err.dtype)
+    err, w = frame_errors(cfg, chunk_from_prediction(pc, pred, decode), batch, weights)
     mse = jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
     kl = jnp.mean(kl)
     loss = mse + (pc.style_kl_weight * kl if pc.style_latent else 0.0)
