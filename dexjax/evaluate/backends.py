@@ -117,7 +117,8 @@ def c_seed(seed: int, episode: int) -> int:
     return int(seed) * 1_000_003 + int(episode)
 
 
-def _steps(env_cfg, eval_cfg: EvalConfig) -> int:
+def episode_steps(env_cfg, eval_cfg: EvalConfig) -> int:
+    """Control steps per episode: eval_cfg.num_steps, or the task's episode_len when 0."""
     return eval_cfg.num_steps or env_cfg.episode_len
 
 
@@ -153,8 +154,8 @@ def make_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig, m=None) -> Callable
 
     env_cfg = dataclasses.replace(env_cfg, noise_scale=float(eval_cfg.noise))
     m = senv.make_mjx_model(env_cfg) if m is None else m
-    episode = mjx_episode_fn(policy, env_cfg, m, _steps(env_cfg, eval_cfg), eval_cfg.real_robot,
-                             eval_cfg.blend)
+    episode = mjx_episode_fn(policy, env_cfg, m, episode_steps(env_cfg, eval_cfg),
+                             eval_cfg.real_robot, eval_cfg.blend)
     # Episodes are spread over every visible device (dexjax.parallel); one device: jit(vmap).
     run = make_sharded(episode, num_shared=1)
     return lambda pol, keys: run(((pol.params, pol.norm, pol.decoder_params),),
@@ -168,7 +169,7 @@ def cached_mjx_episodes(policy, env_cfg, eval_cfg: EvalConfig) -> Callable:
     """``make_mjx_episodes`` built once per process for each (policy architecture, VAE config,
     task, noise, robot mode, steps): the seeds and heads of a study share compiled programs."""
     key = (policy.cfg.policy, policy.vae_config, env_cfg, float(eval_cfg.noise),
-           eval_cfg.real_robot, _steps(env_cfg, eval_cfg), eval_cfg.blend)
+           eval_cfg.real_robot, episode_steps(env_cfg, eval_cfg), eval_cfg.blend)
     if key not in _MJX_EPISODES:
         _MJX_EPISODES[key] = make_mjx_episodes(policy, env_cfg, eval_cfg)
     return _MJX_EPISODES[key]
@@ -231,7 +232,7 @@ def evaluate_c(
     else:  # a reused env (its model is built once): only the noise scale changes
         env.cfg = dataclasses.replace(env.cfg, noise_scale=float(eval_cfg.noise))
     plan = plan_fn or jax.jit(make_plan_fn(policy))
-    steps = _steps(env_cfg, eval_cfg)
+    steps = episode_steps(env_cfg, eval_cfg)
     mets = []
     bar = progress(eval_cfg.episodes, progress_desc, unit="episodes",
                    disable=None if progress_desc else True)
@@ -332,15 +333,52 @@ def env_config_for(demos_dir: str | Path | None, base: Any = None):
     return task_config(read_index(demos_dir))
 
 
+def params_plan_fn(policy) -> Callable:
+    """jit(plan(params, buffer [L, A], object_pose [7], pad [L]) -> tau [N, A]): ``make_plan_fn``
+    with the policy's params an argument (its normalisation and decoder fixed), so one compiled
+    plan serves every epoch and seed of a training run on C MuJoCo."""
+    return jax.jit(lambda params, b, o, p: make_plan_fn(
+        dataclasses.replace(policy, params=params))(b, o, p))
+
+
+class EpochRows:
+    """The episode rows of one training run's evaluations (each with an ``epoch`` and a ``config``
+    column), in memory and, with ``path`` (a .jsonl file), on disk: read back on construction and
+    written atomically by ``save``, so a resumed run keeps the evaluations of earlier epochs."""
+
+    def __init__(self, path: Path | None = None):
+        self.path = None if path is None else Path(path)
+        self.rows: list[dict] = read_rows(self.path) if self.path else []
+
+    def evaluated_epochs(self, conditions) -> set[int]:
+        """Epochs whose rows are complete for every condition name in ``conditions``."""
+        done = [{r[S.EPOCH] for r in self.rows if r[S.CONFIG] == name} for name in conditions]
+        return set.intersection(*done) if done else set()
+
+    def record(self, epoch: int, name: str, rows: list[dict]) -> dict:
+        """Keep ``rows`` (condition ``name`` at ``epoch``) in place of any earlier ones; returns
+        {"<name>/<column>"} for the columns of dexjax.schema.POLICY_EVALS_TABLE.per_condition."""
+        self.rows = [r for r in self.rows
+                     if not (r[S.CONFIG] == name and r[S.EPOCH] == epoch)] + rows
+        agg = aggregate(rows, resamples=1000)[0]
+        return {S.condition_column(name, col): agg[col]
+                for col in S.POLICY_EVALS_TABLE.per_condition}
+
+    def save(self) -> None:
+        if self.path is not None:
+            write_rows(self.path, self.rows)
+
+
 class EpochEvaluator:
     """An ``eval_fn`` for dexjax.train.policy_loop.fit (epoch curves): evaluates every condition on
     each call and keeps every episode row (with an ``epoch`` column) in ``self.rows``.
 
     MJX conditions compile once per process (``cached_mjx_episodes``); C-MuJoCo conditions keep
     one environment each. With ``rows_path`` (a .jsonl file) the rows are written after every
-    call, atomically, and read back on construction, so a training run resumed from its
-    checkpoint keeps the evaluations of the epochs before it (a re-evaluated epoch replaces its
-    old rows).
+    call, atomically, and read back on construction (``EpochRows``), so a training run resumed
+    from its checkpoint keeps the evaluations of the epochs before it (a re-evaluated epoch
+    replaces its old rows). dexjax.evaluate.study.StudyEvaluator is its form for several seeds
+    trained together.
 
     Args:
         env_cfg: the task.
@@ -356,15 +394,17 @@ class EpochEvaluator:
         self.env_cfg = env_cfg
         self.conditions = dict(conditions)
         self.extra = extra
-        self.rows_path = None if rows_path is None else Path(rows_path)
-        self.rows: list[dict] = read_rows(self.rows_path) if self.rows_path else []
+        self.log = EpochRows(rows_path)
         self._envs: dict[str, Any] = {}
         self._plan: Callable | None = None
 
+    @property
+    def rows(self) -> list[dict]:
+        return self.log.rows
+
     def evaluated_epochs(self) -> set[int]:
         """Epochs whose rows are complete for every condition."""
-        done = [{r[S.EPOCH] for r in self.rows if r[S.CONFIG] == name} for name in self.conditions]
-        return set.intersection(*done) if done else set()
+        return self.log.evaluated_epochs(self.conditions)
 
     def __call__(self, policy, epoch: int) -> dict:
         out = {}
@@ -379,29 +419,12 @@ class EpochEvaluator:
                     self._envs[name] = CEnv(
                         dataclasses.replace(self.env_cfg, noise_scale=float(ev.noise))
                     )
-                if self._plan is None:
-                    self._plan = jax.jit(
-                        lambda params, b, o, p: make_plan_fn(
-                            dataclasses.replace(policy, params=params)
-                        )(b, o, p)
-                    )
-                params = policy.params
-                rows = evaluate_c(
-                    policy,
-                    self.env_cfg,
-                    ev,
-                    name,
-                    env=self._envs[name],
-                    plan_fn=lambda b, o, p, w=params: self._plan(w, b, o, p),
-                    **extra,
-                )
-            self.rows = [r for r in self.rows
-                         if not (r[S.CONFIG] == name and r[S.EPOCH] == epoch)] + rows
-            agg = aggregate(rows, resamples=1000)[0]
-            for col in S.POLICY_EVALS_TABLE.per_condition:
-                out[S.condition_column(name, col)] = agg[col]
-        if self.rows_path is not None:
-            write_rows(self.rows_path, self.rows)
+                self._plan = self._plan or params_plan_fn(policy)
+                rows = evaluate_c(policy, self.env_cfg, ev, name, env=self._envs[name],
+                                  plan_fn=lambda b, o, p, w=policy.params: self._plan(w, b, o, p),
+                                  **extra)
+            out.update(self.log.record(epoch, name, rows))
+        self.log.save()
         return out
 
 
