@@ -25,12 +25,12 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.analysis.plots import comparison_bars, pyplot
-from dexjax.configs import save_json, to_dict
+from dexjax.configs import to_dict
 from dexjax.data.containers import HandMotion, save
 from dexjax.data.workspace import WorkspaceConfig
-from dexjax.evaluate.backends import EpochEvaluator, evaluate_policy
+from dexjax.evaluate.backends import evaluate_policy
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
-from dexjax.evaluate.metrics import aggregate, format_table
+from dexjax.evaluate.metrics import aggregate
 from dexjax.presets import HEADS, QuickstartConfig
 from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
 from dexjax.retarget import retarget, retarget_batch
@@ -39,16 +39,16 @@ from dexjax.retarget.prior import build_prior
 from dexjax.sim.demos import load_demos, make_demos, plot_demos, task_config
 from dexjax.sim.task import EnvConfig, load_task_mjmodel, start_action, task_ids
 from dexjax.spaces import FINGERS, WRIST_POS, WRIST_ROT6D
+from dexjax.study import (
+    Prepared,
+    as_json,
+    recorded_config,
+    train_and_evaluate,
+)
 from dexjax.train.checkpoint import config_differences
-from dexjax.train.policy_config import PolicyTrainConfig
 from dexjax.train.policy_checkpoint import load_policy
-from dexjax.train.policy_loop import train_policies
 from dexjax.train.vae_checkpoint import load_vae, vae_finished
 from dexjax.train.vae_loop import train_vae
-
-TASK_FILE = "task.json"
-"""Beside a trained policy's config.json: the task (EnvConfig: the demos' goal, start pose and
-episode length) it was trained for, which `dexjax evaluate` runs by default."""
 
 
 def scene_workspace(base: WorkspaceConfig) -> WorkspaceConfig:
@@ -64,21 +64,6 @@ def scene_workspace(base: WorkspaceConfig) -> WorkspaceConfig:
 def _stage(log: Callable[[str], None], name: str):
     log(f"\n== {name} ==")
     return time.perf_counter()
-
-
-@dataclasses.dataclass(frozen=True)
-class Prepared:
-    """What step 2 of the method needs: the VAE results folder, the validated demos, the task.
-
-    Attributes:
-        vae_dir: the VAE's results folder (checkpoints inside).
-        demos: the demos that passed validation (list of dexjax.data.containers.Demo).
-        env_cfg: the task with the demos' goal and start pose (dexjax.sim.task.EnvConfig).
-    """
-
-    vae_dir: Path
-    demos: list
-    env_cfg: object
 
 
 def latest_checkpoint(run_dir: Path) -> Path:
@@ -169,21 +154,14 @@ def run_cover(prior_dir: Path, vae_dir: Path, demos: list, env_cfg, cfg: Quickst
     return report
 
 
-def policy_train_config(cfg: QuickstartConfig, head: str, seed: int, **changes
-                        ) -> PolicyTrainConfig:
-    """The behaviour-cloning config of ``head`` and training ``seed`` (plus ``changes``)."""
-    pol = dataclasses.replace(cfg.policy_train.policy, head=head)
-    return dataclasses.replace(cfg.policy_train, policy=pol, seed=seed, **changes)
-
-
 def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
                    log: Callable[[str], None] = print) -> list[dict]:
     """Run (or resume) every stage into ``out_dir``; returns the aggregate comparison rows (one
     per head and noise level, seed-level intervals over ``cfg.seeds``: dexjax.stats)."""
     out = Path(out_dir)
-    recorded = _recorded_config(out)
-    if recorded is not None and recorded != _as_json(cfg):
-        diff = config_differences(recorded, _as_json(cfg))
+    recorded = recorded_config(out)
+    if recorded is not None and recorded != as_json(cfg):
+        diff = config_differences(recorded, as_json(cfg))
         raise ValueError(f"{out} holds a quickstart run with other settings ({'; '.join(diff[:4])}"
                          f"{'; ...' if len(diff) > 4 else ''}); use a new --out folder, or the "
                          "same settings to resume it")
@@ -291,45 +269,6 @@ def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:
         f"converged {conv.mean():.1%}")
 
 
-def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: Sequence[int],
-                       epochs: int, eval_every: int, noise_levels: Sequence[float],
-                       outs: Sequence[Path], demos: list | None = None,
-                       log: Callable[[str], None] = print, **columns) -> list[dict]:
-    """Behaviour-cloning runs of ``head``, one per seed, trained together (seeds vmapped:
-    dexjax.train.policy_loop.train_policies), with closed-loop evaluations every ``eval_every``
-    epochs (and at the end), at each noise level; returns every episode row with ``epoch``,
-    ``head``, ``train_seed`` and ``columns`` added. Seed ``seeds[i]`` checkpoints into
-    ``outs[i]`` and its rows go to ``outs[i]/episodes.jsonl`` after every evaluation, so an
-    interrupted run resumes with both; seeds already trained and evaluated there are not trained
-    again."""
-    if len(outs) != len(seeds):
-        raise ValueError(f"{len(outs)} output folders for {len(seeds)} seeds; expected one each")
-    rows, todo = [], []
-    for seed, out in zip(seeds, outs):
-        conditions = {f"noise{n:g}": dataclasses.replace(cfg.eval, noise=float(n), seed=seed)
-                      for n in noise_levels}
-        evaluator = EpochEvaluator(prep.env_cfg, conditions, rows_path=out / "episodes.jsonl",
-                                   **{S.HEAD: head, S.TRAIN_SEED: seed}, **columns)
-        tcfg = policy_train_config(cfg, head, seed, epochs=epochs, eval_every=eval_every,
-                                   checkpoint_every=eval_every)
-        if epochs in evaluator.evaluated_epochs() and _recorded_config(out) == _as_json(tcfg):
-            log(f"{out}: trained and evaluated to epoch {epochs} already (its episodes.jsonl)")
-            rows += evaluator.rows
-        else:
-            save_json(prep.env_cfg, out / TASK_FILE)
-            todo.append((tcfg, out, evaluator))
-    if not todo:
-        return rows
-    fits = train_policies(todo[0][0], prep.demos if demos is None else demos, prep.vae_dir,
-                          [t.seed for t, _, _ in todo], [out for _, out, _ in todo],
-                          [ev for _, _, ev in todo], log=log)
-    for fit, (_, _, evaluator) in zip(fits, todo):
-        if epochs not in evaluator.evaluated_epochs():  # the final epoch is always evaluated
-            evaluator(fit.policy, epochs)
-        rows += evaluator.rows
-    return rows
-
-
 def _stage_timings(out: Path) -> dict[str, float]:
     """The stage timings (``*_s``) of an earlier run into ``out`` (summary.json), so a resumed run
     keeps the time of each stage where it actually ran; {} for a new folder."""
@@ -377,29 +316,3 @@ def check_unchanged(stage: str, recorded: dict[str, dict[str, str]], current: di
 
 def _existing(paths) -> list[Path]:
     return [Path(p) for p in paths if Path(p).exists()]
-
-
-def _as_json(cfg) -> dict:
-    return json.loads(json.dumps(to_dict(cfg), default=str))
-
-
-def _recorded_config(out: Path) -> dict | None:
-    """A results folder's config.json without its ``study`` and ``created`` fields."""
-    path = out / "config.json"
-    if not path.exists():
-        return None
-    return {k: v for k, v in json.loads(path.read_text()).items() if k not in ("study", "created")}
-
-
-def shard_jobs(jobs: Sequence, shard: str) -> list:
-    """The jobs of worker ``shard`` = "I/N" (every N-th job from the I-th; "" = all of them), so
-    N processes can share one GPU or host without training any job twice."""
-    if not shard:
-        return list(jobs)
-    try:
-        i, n = (int(v) for v in shard.split("/"))
-    except ValueError:
-        raise ValueError(f"shard is {shard!r}; expected 'I/N' with integers 0 <= I < N") from None
-    if not 0 <= i < n:
-        raise ValueError(f"shard is {shard!r}; expected 'I/N' with 0 <= I < N")
-    return list(jobs)[i::n]

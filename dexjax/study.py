@@ -13,16 +13,48 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
+
 from dexjax import schema as S
-from dexjax.configs import UsageError, to_dict
+from dexjax.configs import UsageError, save_json, to_dict
+from dexjax.evaluate.backends import read_rows, write_rows
+from dexjax.evaluate.study import StudyEvaluator, seed_policy
 from dexjax.presets import QuickstartConfig, check_method_flags, method_settings
 from dexjax.results import ResultsDir
 from dexjax.stats import study_summary
 from dexjax.train.checkpoint import config_differences
+from dexjax.train.policy_config import PolicyTrainConfig, progress_columns
+from dexjax.train.policy_data import make_normalizer, make_policy_data
+from dexjax.train.policy_diagnostics import diagnostics_row
+from dexjax.train.policy_loop import train_policies
+from dexjax.train.vae_checkpoint import load_vae
+
+TASK_FILE = "task.json"
+"""Beside a trained policy's config.json: the task (EnvConfig: the demos' goal, start pose and
+episode length) it was trained for, which `dexjax evaluate` runs by default."""
+
+DIAGNOSTICS_FILE = "diagnostics.jsonl"
+"""Beside a study policy's episodes.jsonl: one row of dexjax.train.policy_diagnostics per
+evaluated epoch (S.DIAGNOSTIC_COLUMNS with head, train seed and epoch)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """What step 2 of the method needs: the VAE results folder, the validated demos, the task.
+
+    Attributes:
+        vae_dir: the VAE's results folder (checkpoints inside).
+        demos: the demos that passed validation (list of dexjax.data.containers.Demo).
+        env_cfg: the task with the demos' goal and start pose (dexjax.sim.task.EnvConfig).
+    """
+
+    vae_dir: Path
+    demos: list
+    env_cfg: object
 
 STUDY_FIELDS: dict[str, str] = {
     "seeds": "--seeds",
@@ -133,3 +165,122 @@ def split_rows(rows: Sequence[dict], key: str) -> dict[Any, list[dict]]:
     for r in rows:
         groups.setdefault(r[key], []).append(r)
     return groups
+
+
+def policy_train_config(cfg: QuickstartConfig, head: str, seed: int, **changes
+                        ) -> PolicyTrainConfig:
+    """The behaviour-cloning config of ``head`` and training ``seed`` (plus ``changes``)."""
+    pol = dataclasses.replace(cfg.policy_train.policy, head=head)
+    return dataclasses.replace(cfg.policy_train, policy=pol, seed=seed, **changes)
+
+
+class Diagnosed:
+    """The study's evaluation hook with the policy diagnostics beside it: every call evaluates
+    the seeds closed loop (``evaluator``, a StudyEvaluator) and appends, per seed, one
+    dexjax.train.policy_diagnostics row (on the demos trained on and on the held-out ones) to
+    ``paths[i]`` (.jsonl, read back on construction so a resumed study keeps its rows)."""
+
+    def __init__(self, evaluator: StudyEvaluator, vae, train_data, heldout_data,
+                 paths: Sequence[Path], columns: Callable[[int], dict], **extra):
+        self.evaluator, self.vae = evaluator, vae
+        self.train_data, self.heldout_data = train_data, heldout_data
+        self.paths, self.columns, self.extra = list(paths), columns, extra
+        self.rows = [read_rows(p) for p in self.paths]
+
+    def __call__(self, policy, epoch: int) -> list[dict]:
+        out = self.evaluator(policy, epoch)
+        for i, seed in enumerate(self.evaluator.seeds):
+            row = diagnostics_row(seed_policy(policy, i), self.vae, self.train_data,
+                                  self.heldout_data, jax.random.PRNGKey(epoch))
+            self.rows[i] = [r for r in self.rows[i] if r[S.EPOCH] != epoch] + [
+                {S.EPOCH: epoch, S.TRAIN_SEED: seed, **self.columns(epoch), **self.extra, **row}]
+            write_rows(self.paths[i], self.rows[i])
+        return out
+
+
+def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: Sequence[int],
+                       epochs: int, eval_every: int, noise_levels: Sequence[float],
+                       outs: Sequence[Path], demos: list | None = None,
+                       log: Callable[[str], None] = print, diagnostics: bool = False,
+                       **columns) -> list[dict]:
+    """Behaviour-cloning runs of ``head``, one per seed, trained together (seeds vmapped:
+    dexjax.train.policy_loop.train_policies), with closed-loop evaluations every ``eval_every``
+    epochs (and at the end) of every seed at every noise level in one program
+    (dexjax.evaluate.study.StudyEvaluator); returns every episode row with ``epoch``,
+    ``epoch_unit``, ``steps``, ``samples``, ``head``, ``train_seed`` and ``columns`` added.
+
+    Seed ``seeds[i]`` checkpoints into ``outs[i]`` (at every evaluation) and its rows go to
+    ``outs[i]/episodes.jsonl`` after every evaluation, so an interrupted run resumes with both;
+    seeds already trained and evaluated there are not trained again. ``demos``: the demos to
+    train on (default: all of ``prep``'s); with ``diagnostics`` the held-out ones (the rest of
+    ``prep.demos``, or the training demos when none is left) are measured too, into
+    ``outs[i]/diagnostics.jsonl`` (``Diagnosed``)."""
+    if len(outs) != len(seeds):
+        raise ValueError(f"{len(outs)} output folders for {len(seeds)} seeds; expected one each")
+    demos = prep.demos if demos is None else demos
+    tcfg = policy_train_config(cfg, head, seeds[0], epochs=epochs, eval_every=eval_every,
+                               checkpoint_every=eval_every)
+    windows = sum(d.num_frames for d in demos)
+    at = lambda epoch: progress_columns(tcfg, epoch, windows, len(demos))
+    extra = {S.HEAD: head, **columns}
+    done = [i for i, (s, out) in enumerate(zip(seeds, outs))
+            if recorded_config(out) == as_json(dataclasses.replace(tcfg, seed=int(s)))
+            and epochs in StudyEvaluator(prep.env_cfg, cfg.eval, noise_levels, [s],
+                                         [out / "episodes.jsonl"]).evaluated_epochs(0)]
+    rows = [r for i in done for r in read_rows(outs[i] / "episodes.jsonl")]
+    for i in done:
+        log(f"{outs[i]}: trained and evaluated to epoch {epochs} already (its episodes.jsonl)")
+    todo = [i for i in range(len(seeds)) if i not in done]
+    if not todo:
+        return rows
+    for i in todo:
+        save_json(prep.env_cfg, outs[i] / TASK_FILE)
+    hook = StudyEvaluator(prep.env_cfg, cfg.eval, noise_levels, [seeds[i] for i in todo],
+                          [outs[i] / "episodes.jsonl" for i in todo], columns=at, **extra)
+    evaluate = hook
+    if diagnostics:  # the data normalised as train_policies normalises it (its Normalizer)
+        vae = load_vae(prep.vae_dir)
+        norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos)
+        heldout = prep.demos[len(demos):] or demos
+        evaluate = Diagnosed(hook, vae, make_policy_data(demos, norm),
+                             make_policy_data(heldout, norm),
+                             [outs[i] / DIAGNOSTICS_FILE for i in todo], at, **extra)
+    fits = train_policies(tcfg, demos, prep.vae_dir, [seeds[i] for i in todo],
+                          [outs[i] for i in todo], eval_stacked=evaluate, log=log)
+    if any(epochs not in hook.evaluated_epochs(j) for j in range(len(todo))):
+        evaluate(stack_policies([f.policy for f in fits]), epochs)  # the last epoch, always
+    return rows + [r for log_ in hook.logs for r in log_.rows]
+
+
+def stack_policies(policies: Sequence) -> Any:
+    """One TrainedPolicy of several seeds' (same configs): params stacked on a leading seed axis
+    [S, ...], normaliser and decoder those of the first (a study's seeds share them)."""
+    return dataclasses.replace(policies[0], params=jax.tree.map(
+        lambda *xs: jax.numpy.stack(xs), *[p.params for p in policies]))
+
+
+def shard_jobs(jobs: Sequence, shard: str) -> list:
+    """The jobs of worker ``shard`` = "I/N" (every N-th job from the I-th; "" = all of them), so
+    N processes can share one GPU or host without training any job twice."""
+    if not shard:
+        return list(jobs)
+    try:
+        i, n = (int(v) for v in shard.split("/"))
+    except ValueError:
+        raise ValueError(f"shard is {shard!r}; expected 'I/N' with integers 0 <= I < N") from None
+    if not 0 <= i < n:
+        raise ValueError(f"shard is {shard!r}; expected 'I/N' with 0 <= I < N")
+    return list(jobs)[i::n]
+
+
+def as_json(cfg) -> dict:
+    """A config as its config.json holds it (JSON types)."""
+    return json.loads(json.dumps(to_dict(cfg), default=str))
+
+
+def recorded_config(out: Path) -> dict | None:
+    """A results folder's config.json without its ``study`` and ``created`` fields."""
+    path = Path(out) / "config.json"
+    if not path.exists():
+        return None
+    return {k: v for k, v in json.loads(path.read_text()).items() if k not in ("study", "created")}

@@ -38,9 +38,9 @@ CANDIDATES: dict[str, list[str]] = {
 
 def candidate_table(root: Path) -> str:
     """The markdown table of every candidate folder under ``root`` that has a summary.json."""
-    lines = ["| candidate | method | head | noisy final distance (cm) per evaluated epoch | "
-             "stability: mean jump of final distance (cm) / success (points) | reduction at "
-             "the last epoch, noisy [95%] |", "|---|---|---|---|---|---|"]
+    lines = [("| candidate | method | head | noisy final distance (cm) per evaluated epoch | "
+              "stability: mean jump of final distance (cm) / success (points) | reduction at "
+              "the last epoch, noisy [95%] |"), "|---|---|---|---|---|---|"]
     for name in CANDIDATES:
         path = root / name / "summary.json"
         if not path.exists():

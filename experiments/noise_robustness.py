@@ -25,7 +25,7 @@ from dexjax import schema as S
 from dexjax.analysis.plots import pyplot, study_curves
 from dexjax.configs import UsageError, add_dataclass_args, dataclass_from_args, given_fields
 from dexjax.evaluate.metrics import aggregate, format_table
-from dexjax.pipeline import prepare, shard_jobs, train_and_evaluate
+from dexjax.pipeline import prepare
 from dexjax.presets import HEADS, SCALES, QuickstartConfig, apply_method, quickstart_config
 from dexjax.results import ResultsDir, savefig
 from dexjax.study import (
@@ -34,9 +34,11 @@ from dexjax.study import (
     check_study_folder,
     method_folder,
     method_pipeline,
+    shard_jobs,
     split_rows,
     study_record,
     summarise_methods,
+    train_and_evaluate,
     write_study_config,
 )
 

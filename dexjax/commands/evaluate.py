@@ -126,7 +126,7 @@ def task_for(policy: str, demos: str | None):
     given, else the one saved when the policy was trained (``saved_task``)."""
     from dexjax.configs import load_json
     from dexjax.evaluate.backends import env_config_for
-    from dexjax.pipeline import TASK_FILE
+    from dexjax.study import TASK_FILE
     from dexjax.sim.task import EnvConfig
 
     if demos is not None:
@@ -142,7 +142,7 @@ def task_for(policy: str, demos: str | None):
 def saved_task(policy: Path) -> Path | None:
     """The task file of a policy's results folder: ``policy`` itself, or its parent when
     ``policy`` is the checkpoint folder inside it; None when there is none."""
-    from dexjax.pipeline import TASK_FILE
+    from dexjax.study import TASK_FILE
 
     folders = [policy] if (policy / "checkpoints").is_dir() else [policy, policy.parent]
     return next((f / TASK_FILE for f in folders if (f / TASK_FILE).is_file()), None)
