@@ -10,13 +10,12 @@ import os
 import re
 import subprocess
 import sys
-import types
 
 import jax
 import jax.numpy as jnp
 import pytest
 
-from dexjax import pipeline, presets
+from dexjax import pipeline, presets, study
 from dexjax.cli import build_parser, main
 from dexjax.commands.evaluate import one_noise
 from dexjax.configs import UsageError, load_json, to_dict
@@ -59,16 +58,17 @@ class Stop(Exception):
 
 
 def trained_by_the_pipeline(out, env_cfg, monkeypatch):
-    """A policy folder as dexjax.pipeline.train_and_evaluate leaves it for the task ``env_cfg``
+    """A policy folder as dexjax.study.train_and_evaluate leaves it for the task ``env_cfg``
     (training replaced by saving a zero-weight policy; no evaluation conditions)."""
-    def train(tcfg, demos, vae, seeds, out_dirs, eval_fns, log):
+    def train(tcfg, demos, vae, seeds, out_dirs, eval_stacked, log):
         save_zero_policy(ResultsDir(out_dirs[0]).checkpoint_dir)
-        return [types.SimpleNamespace(policy=None)]
+        raise Stop  # the folder as training leaves it
 
-    monkeypatch.setattr(pipeline, "train_policies", train)
-    prep = pipeline.Prepared(vae_dir=out / "vae", demos=[], env_cfg=env_cfg)
-    pipeline.train_and_evaluate(presets.quickstart_config("tiny"), prep, "direct", (0,), 1, 1, (),
-                                [out], log=None)
+    monkeypatch.setattr(study, "train_policies", train)
+    prep = study.Prepared(vae_dir=out / "vae", demos=[], env_cfg=env_cfg)
+    with pytest.raises(Stop):
+        study.train_and_evaluate(presets.quickstart_config("tiny"), prep, "direct", (0,), 1, 1,
+                                 (), [out], log=None)
     return out
 
 
@@ -93,26 +93,22 @@ def demos(tmp_path_factory):
 @pytest.mark.parametrize("entry", ["run_quickstart", "train_and_evaluate"])
 def test_a_trained_policy_folder_holds_its_task(entry, demos, tmp_path, monkeypatch):
     task = task_config(read_index(demos[0]))
-    prep = pipeline.Prepared(vae_dir=tmp_path / "vae", demos=[], env_cfg=task)
+    prep = study.Prepared(vae_dir=tmp_path / "vae", demos=[], env_cfg=task)
     seen = {}
 
-    def train(tcfg, demos, vae, out_dir, eval_fn, log):
-        seen["task"] = load_json(EnvConfig, out_dir / "task.json")
+    def train_seeds(tcfg, demos, vae, seeds, out_dirs, eval_stacked, log):
+        seen["task"] = load_json(EnvConfig, out_dirs[0] / "task.json")
         raise Stop
 
-    def train_seeds(tcfg, demos, vae, seeds, out_dirs, eval_fns, log):
-        return train(tcfg, demos, vae, out_dirs[0], eval_fns[0], log)
-
-    monkeypatch.setattr(pipeline, "train_policy", train)
-    monkeypatch.setattr(pipeline, "train_policies", train_seeds)
+    monkeypatch.setattr(study, "train_policies", train_seeds)
     monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings, inputs: prep)
     cfg = presets.quickstart_config("tiny")
     with pytest.raises(Stop):
         if entry == "run_quickstart":
             pipeline.run_quickstart(cfg, tmp_path / "qs", log=lambda s: None)
         else:
-            pipeline.train_and_evaluate(cfg, prep, "latent", (0,), 1, 1, (), [tmp_path / "p"],
-                                        log=None)
+            study.train_and_evaluate(cfg, prep, "latent", (0,), 1, 1, (), [tmp_path / "p"],
+                                     log=None)
     assert seen["task"] == task and task.goal_pos == (0.45, 0.02, 0.078)
 
 
