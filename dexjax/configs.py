@@ -24,16 +24,22 @@ def to_dict(cfg: Any) -> dict:
 def from_dict(cls: type[T], data: dict) -> T:
     """Inverse of ``to_dict``: nested dataclasses and tuples are rebuilt from their annotations.
 
-    Unknown keys raise ValueError (a config value is never silently ignored)."""
+    Unknown keys raise ValueError (a config value is never silently ignored). A key that names a
+    property of ``cls`` (a size derived from a field that an older version saved as a field, e.g.
+    PolicyConfig.object_dim) is accepted when it equals the rebuilt config's property, and raises
+    ValueError otherwise."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(data) - names
+    derived = {k for k in set(data) - names if isinstance(getattr(cls, k, None), property)}
+    unknown = set(data) - names - derived
     if unknown:
         raise ValueError(f"{cls.__name__}: unknown config keys {sorted(unknown)}; known: {sorted(names)}")
-    kwargs = {}
-    for name, value in data.items():
-        kwargs[name] = _coerce(hints[name], value)
-    return cls(**kwargs)
+    cfg = cls(**{name: _coerce(hints[name], data[name]) for name in set(data) & names})
+    for name in sorted(derived):
+        if getattr(cfg, name) != data[name]:
+            raise ValueError(f"{cls.__name__}: saved {name}={data[name]!r} disagrees with the "
+                             f"config's {name}={getattr(cfg, name)!r} (derived from its fields)")
+    return cfg
 
 
 def _coerce(tp, value):

@@ -85,7 +85,8 @@ EPOCH_UNIT = Column("epoch_unit", "", "what one training epoch is (PolicyTrainCo
                     "'windows' (one pass over every window of every demo) or 'act' (one random "
                     "window per demo, as ACT's EpisodicDataset)")
 STEPS = Column("steps", "count", "policy optimiser steps done when the row was made")
-SAMPLES = Column("samples", "count", "training windows seen when the row was made (steps x batch)")
+SAMPLES = Column("samples", "count", "training windows seen when the row was made (steps x batch; "
+                 "an 'act' epoch's partial batch counts only its real windows)")
 COMPONENT = Column("component", "", "which observations the noise reaches: 'all', 'joint' (hand "
                    "joint angles), 'pos' (wrist and object positions), 'rot' (orientations)")
 
@@ -237,7 +238,8 @@ AGGREGATE_TABLE = TableSpec(
 CURVES_TABLE = TableSpec(
     "curves", "one noise level of one policy's robustness curve (experiments/noise_curves.py)",
     (POLICY, HEAD, COMPONENT, NOISE, *AGGREGATE_COLUMNS, *MOTION_COLUMNS))
-POLICY_LOSS_TABLE = TableSpec("policy_loss", "one behaviour-cloning epoch", (EPOCH, LOSS))
+POLICY_LOSS_TABLE = TableSpec("policy_loss", "one behaviour-cloning epoch",
+                              (EPOCH, LOSS, STEPS, SAMPLES))
 POLICY_EVALS_TABLE = TableSpec(
     "policy_evals", "one evaluation during policy training (aggregates per condition)", (EPOCH,),
     per_condition=(FINAL_DIST, SUCCESS_RATE, NAN_EPISODES))

@@ -17,7 +17,8 @@ def config_choices() -> dict[tuple[type, str], tuple[str, ...]]:
     from dexjax.models.policy import HEADS, PolicyConfig
     from dexjax.models.vae import VAEConfig
     from dexjax.presets import SCALES, QuickstartConfig
-    from dexjax.spaces import CHUNK_FRAMES, STATE_SOURCES
+    from dexjax.spaces import CHUNK_FRAMES, OBJECT_INPUTS, STATE_SOURCES
+    from dexjax.train.policy_config import EPOCH_UNITS, LR_SCHEDULES, PolicyTrainConfig
 
     return {
         (QuickstartConfig, "scale"): SCALES,
@@ -25,6 +26,9 @@ def config_choices() -> dict[tuple[type, str], tuple[str, ...]]:
         (PolicyConfig, "head"): HEADS,
         (PolicyConfig, "chunk_frame"): CHUNK_FRAMES,
         (PolicyConfig, "state_source"): STATE_SOURCES,
+        (PolicyConfig, "object_input"): tuple(OBJECT_INPUTS),
+        (PolicyTrainConfig, "epoch_unit"): EPOCH_UNITS,
+        (PolicyTrainConfig, "lr_schedule"): LR_SCHEDULES,
         (VAEConfig, "chunk_frame"): CHUNK_FRAMES,
     }
 

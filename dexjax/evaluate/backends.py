@@ -103,7 +103,7 @@ def make_plan_fn(policy) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Arra
             params,
             decode,
             norm.states(buffer)[None],
-            norm.object_pose(object_features(object_pose, buffer[-1]))[None],
+            norm.object_pose(object_features(object_pose, buffer[-1], cfg.object_input))[None],
             pad[None],
         )
         return chunk_to_world(norm.actions_back(tau[0]), buffer[cfg.anchor_index],

@@ -4,7 +4,7 @@ Shape letters: B batch, L past robot states (``past_len``), N chunk length, D la
 VAE, A = 25 action dims, E = d_model.
 
     states [B, L, A] --Dense--> L tokens \
-    object [B, 10] --Dense--> 1 token     +-- + learned position embeddings -> encoder (pre-LN)
+    object [B, O] --Dense--> 1 token      +-- + learned position embeddings -> encoder (pre-LN)
     (optional ACT style latent)  -> 1 token /                                        |
     learned queries [Q, E] -> decoder (self-attention, cross-attention to the encoder) -> head
 
@@ -42,10 +42,11 @@ import jax.numpy as jnp
 from dexjax.configs import check_positive_ints
 from dexjax.spaces import (
     ACTION_DIM,
-    OBJECT_FEATURE_DIM,
+    OBJECT_INPUTS,
     OFFSET_DIM,
     STATE_SOURCES,
     check_chunk_frame,
+    check_object_input,
 )
 
 HEADS = ("latent", "direct")
@@ -74,8 +75,12 @@ class PolicyConfig:
             zero at inference); off by default.
         style_dim: size of the style latent.
         style_kl_weight: KL weight of the style latent (ACT: 10).
-        action_dim: A; object_dim: size of the object input (dexjax.spaces.object_features:
-            the object pose and its position in the hand's frame).
+        action_dim: A.
+        object_input: what the policy sees of the object (dexjax.spaces.OBJECT_INPUTS, through
+            dexjax.spaces.object_features): "pose_reach" = the object pose and its position in
+            the hand's frame (10 numbers, dexjax's default), "pose" = the object pose alone (7,
+            the paper's). Its size is ``object_dim`` (a property: a saved config's
+            ``object_dim`` key is accepted when it agrees, dexjax.configs.from_dict).
         chunk_frame: how the chunk holds the wrist (dexjax.spaces.CHUNK_FRAMES), the VAE's:
             "anchor" = relative to the sensed state from which the chunk starts (``anchor_index``
             of the state buffer), "absolute" = world (the paper).
@@ -112,13 +117,14 @@ class PolicyConfig:
     style_dim: int = 32
     style_kl_weight: float = 10.0
     action_dim: int = ACTION_DIM
-    object_dim: int = OBJECT_FEATURE_DIM
+    object_input: str = "pose_reach"
     chunk_frame: str = "anchor"
     state_source: str = "estimate"
     anchor_offset: bool = False
 
     def __post_init__(self):
         check_chunk_frame(self.chunk_frame, "PolicyConfig.chunk_frame")
+        check_object_input(self.object_input, "PolicyConfig.object_input")
         if self.state_source not in STATE_SOURCES:
             raise ValueError(f"PolicyConfig.state_source is {self.state_source!r}; expected one "
                              f"of {STATE_SOURCES}")
@@ -126,7 +132,7 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.head is {self.head!r}; expected one of {HEADS}")
         check_positive_ints(
             self, "past_len", "chunk_len", "execute", "latent_dim", "d_model", "heads",
-            "enc_layers", "dec_layers", "ff", "style_dim", "action_dim", "object_dim",
+            "enc_layers", "dec_layers", "ff", "style_dim", "action_dim",
         )
         if not isinstance(self.shift, int) or isinstance(self.shift, bool) or self.shift < 0:
             raise ValueError(f"PolicyConfig.shift (n) must be an int >= 0, got {self.shift!r}")
@@ -161,7 +167,9 @@ class PolicyConfig:
 
     @classmethod
     def paper(cls, **changes) -> PolicyConfig:
-        """ACT's sizes (FACTS.md 4: E 512, ff 3200, 8 heads, 4 encoder layers, 1 decoder layer)."""
+        """ACT's sizes (FACTS.md 4: E 512, ff 3200, 8 heads, 4 encoder layers, 1 decoder layer
+        (LeRobot's), dropout 0.1); ``changes`` override any field, the others keep their
+        defaults."""
         base = {
             "d_model": 512,
             "ff": 3200,
@@ -171,6 +179,11 @@ class PolicyConfig:
             "dropout": 0.1,
         }
         return cls(**{**base, **changes})
+
+    @property
+    def object_dim(self) -> int:
+        """O, the size of the object input (``object_input``'s)."""
+        return OBJECT_INPUTS[self.object_input]
 
     @property
     def execute_start(self) -> int:
@@ -300,8 +313,8 @@ class ACTPolicy(nn.Module):
 
         Args:
             states: [B, L, A] normalised past robot states, oldest first.
-            object_pose: [B, object_dim] normalised object features
-                (dexjax.spaces.object_features).
+            object_pose: [B, object_dim] normalised object input
+                (dexjax.spaces.object_features of ``object_input``).
             state_pad: [B, L] bool, True where the state is padding (not attended to).
             target: [B, N, A] normalised target chunk; used only by the style latent in training.
             train: dropout on, and the style latent sampled from its posterior (needs the

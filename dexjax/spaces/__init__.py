@@ -30,10 +30,12 @@ Modules, by concern (everything is re-exported here: ``from dexjax.spaces import
 from dexjax.spaces.frames import (
     CHUNK_FRAMES,
     OBJECT_FEATURE_DIM,
+    OBJECT_INPUTS,
     OFFSET_DIM,
     OFFSET_UNITS,
     STATE_SOURCES,
     check_chunk_frame,
+    check_object_input,
     chunk_in_frame,
     chunk_to_world,
     estimate_states,
@@ -79,12 +81,12 @@ from dexjax.spaces.tolerances import Tolerances, loss_weights
 
 __all__ = [
     "ACTION_DIM", "CHUNK_FRAMES", "FINGERS", "FINGERTIPS", "FINGER_JOINTS", "FINGER_KEYPOINTS",
-    "HAND", "HAND_JOINTS", "KEYPOINTS", "NUM_HAND_JOINTS", "OBJECT_FEATURE_DIM",
+    "HAND", "HAND_JOINTS", "KEYPOINTS", "NUM_HAND_JOINTS", "OBJECT_FEATURE_DIM", "OBJECT_INPUTS",
     "OBJECT_POSE_DIM", "OBJ_POS", "OBJ_QUAT", "OFFSET_DIM", "OFFSET_UNITS", "STATE_SOURCES",
     "WRIST_POS", "WRIST_ROT6D", "Tolerances", "axis_angle_to_matrix", "axis_angle_to_quat",
-    "check_action_shape", "check_chunk_frame", "chunk_in_frame", "chunk_to_world",
-    "estimate_states", "from_anchor_frame", "loss_weights", "make_action", "matrix_to_quat",
-    "matrix_to_rot6d", "object_features", "offset_chunk", "perturb_wrist", "plan_states",
-    "quat_mul", "quat_to_matrix", "quat_to_rot6d", "rot6d_to_matrix", "rot6d_to_quat",
-    "rotate_rot6d", "split_action", "to_anchor_frame",
+    "check_action_shape", "check_chunk_frame", "check_object_input", "chunk_in_frame",
+    "chunk_to_world", "estimate_states", "from_anchor_frame", "loss_weights", "make_action",
+    "matrix_to_quat", "matrix_to_rot6d", "object_features", "offset_chunk", "perturb_wrist",
+    "plan_states", "quat_mul", "quat_to_matrix", "quat_to_rot6d", "rot6d_to_matrix",
+    "rot6d_to_quat", "rotate_rot6d", "split_action", "to_anchor_frame",
 ]

@@ -183,21 +183,38 @@ def chunk_to_world(chunk: jnp.ndarray, anchor: jnp.ndarray, chunk_frame: str) ->
 
 
 OBJECT_FEATURE_DIM = OBJECT_POSE_DIM + 3
-"""Size of the policy's object input: the object pose [7] (world) and its position in the hand's
-own frame [3]."""
+"""Size of the "pose_reach" object input: the object pose [7] (world) and its position in the
+hand's own frame [3]."""
+
+OBJECT_INPUTS: dict[str, int] = {"pose_reach": OBJECT_FEATURE_DIM, "pose": OBJECT_POSE_DIM}
+"""What a policy may see of the object (``object_features``'s ``kind``) -> its size:
+"pose_reach" = the world pose and the reach from the hand (dexjax's default); "pose" = the world
+pose alone (the paper's 7-D object input)."""
 
 
-def object_features(object_pose: jnp.ndarray, state: jnp.ndarray) -> jnp.ndarray:
-    """What a policy sees of the object: its world pose and where it lies from the hand.
+def check_object_input(kind: str, where: str = "object_input") -> None:
+    """Raise ValueError unless ``kind`` is one of OBJECT_INPUTS."""
+    if kind not in OBJECT_INPUTS:
+        raise ValueError(f"{where} is {kind!r}; expected one of {tuple(OBJECT_INPUTS)}")
+
+
+def object_features(object_pose: jnp.ndarray, state: jnp.ndarray, kind: str) -> jnp.ndarray:
+    """What a policy sees of the object: its world pose, and with "pose_reach" where it lies
+    from the hand.
 
     Args:
         object_pose: [..., 7] position (m, world) and quaternion (w, x, y, z).
         state: [..., 25] the robot state sensed with it (only the wrist pose is used).
+        kind: one of OBJECT_INPUTS.
 
     Returns:
-        [..., 10]: the object pose, then R_w^T (p_obj - p_wrist) (m, in the wrist's frame), the
-        reach the hand must make, the same wherever the cube stands.
+        [..., OBJECT_INPUTS[kind]]: the object pose; for "pose_reach" then
+        R_w^T (p_obj - p_wrist) (m, in the wrist's frame), the reach the hand must make, the
+        same wherever the cube stands.
     """
+    check_object_input(kind)
+    if kind == "pose":
+        return object_pose
     rot = rot6d_to_matrix(state[..., WRIST_ROT6D])
     rel = jnp.einsum("...ji,...j->...i", rot, object_pose[..., OBJ_POS] - state[..., WRIST_POS])
     return jnp.concatenate([object_pose, rel], axis=-1)

@@ -2,7 +2,8 @@
 resuming a run from its latest checkpoint.
 
 A policy checkpoint is self-contained: items ``params``, ``opt_state``, ``extra`` (step, epoch and
-the Normalizer) and, for the latent head, ``vae_params`` (the frozen decoder's); its meta holds
+the Normalizer), with ``ema_decay`` > 0 ``ema`` (the averaged params, the policy ``load_policy``
+gives) and, for the latent head, ``vae_params`` (the frozen decoder's); its meta holds
 kind "policy", the configs (``train``: PolicyTrainConfig, ``vae``: VAEConfig or None), the losses
 per epoch and the eval rows. Step = epochs done.
 """
@@ -30,19 +31,28 @@ from dexjax.train.policy_loss import Decoder, make_decoder
 @struct.dataclass
 class TrainState:
     """Everything that changes during training: params, optimiser state, optimiser steps and
-    epochs done (int32 scalars); saved whole by ``save_policy``."""
+    epochs done (int32 scalars), and the EMA of the params (None when ema_decay is 0); saved
+    whole by ``save_policy``."""
 
     params: Any
     opt_state: Any
     step: jax.Array
     epoch: jax.Array
+    ema: Any = None
+
+    @property
+    def policy_params(self) -> Any:
+        """The params to evaluate: the EMA when there is one, else the params."""
+        return self.params if self.ema is None else self.ema
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainedPolicy:
-    """A policy ready for evaluation: config, params, normalisation and the frozen decoder.
+    """A policy ready for evaluation: config, params (the EMA ones when cfg.ema_decay > 0),
+    normalisation and the frozen decoder.
 
-    decoder_params/vae_config are None for the direct head."""
+    decoder_params/vae_config are None for the direct head. (fit_seeds' ``eval_stacked`` gets
+    one whose params carry a leading seed axis [S, ...].)"""
 
     cfg: PolicyTrainConfig
     params: Any
@@ -74,13 +84,15 @@ def save_policy(
     losses=(),
     evals=(),
 ) -> None:
-    """Write a self-contained checkpoint (policy, optimiser, normalisation, the VAE decoder's
-    params and config) at step = epochs done."""
+    """Write a self-contained checkpoint (policy, optimiser, its EMA, normalisation, the VAE
+    decoder's params and config) at step = epochs done."""
     items = {
         "params": state.params,
         "opt_state": state.opt_state,
         "extra": {"step": state.step, "epoch": state.epoch, "norm": norm},
     }
+    if state.ema is not None:
+        items["ema"] = state.ema
     if vae_params is not None:
         items["vae_params"] = vae_params
     Checkpointer(directory).save(
@@ -100,11 +112,13 @@ def _norm_from(tree) -> Normalizer:
 
 def load_policy(path: str | Path, step: int | None = None) -> TrainedPolicy:
     """Read a checkpoint of ``fit``/``train_policy`` (its folder, or a results folder holding
-    checkpoints/). Raises ValueError on a non-policy or mismatched checkpoint."""
+    checkpoints/); its params are the EMA ones when the run kept an EMA (ema_decay > 0). Raises
+    ValueError on a non-policy or mismatched checkpoint."""
     ckpt, step, meta = open_run(path, "policy", step)
     cfg = from_dict(PolicyTrainConfig, meta["config"]["train"])
     target = jax.eval_shape(functools.partial(init_policy, cfg.policy), jax.random.PRNGKey(0))
-    names = {"params": target, "extra": None}
+    params_item = "ema" if cfg.ema_decay > 0 else "params"
+    names = {params_item: target, "extra": None}
     vae_cfg = None
     if meta["config"].get("vae") is not None:
         vae_cfg = from_dict(VAEConfig, meta["config"]["vae"])
@@ -112,7 +126,7 @@ def load_policy(path: str | Path, step: int | None = None) -> TrainedPolicy:
     items, _ = ckpt.restore(names, step=step)
     return TrainedPolicy(
         cfg=cfg,
-        params=items["params"],
+        params=items[params_item],
         norm=_norm_from(items["extra"]["norm"]),
         vae_config=vae_cfg,
         decoder_params=items.get("vae_params"),
@@ -122,20 +136,27 @@ def load_policy(path: str | Path, step: int | None = None) -> TrainedPolicy:
 def restore_state(ckpt_dir: str | Path, cfg: PolicyTrainConfig, fresh: TrainState,
                   epoch: int | None = None) -> tuple[TrainState, list[float], list[dict]]:
     """(state, losses, evals) of the checkpoint of ``epoch`` (None: the latest) in ``ckpt_dir``,
-    which must be of ``cfg`` (up to ``epochs``: more epochs continue the run); ``fresh``
-    (``init_state``'s) gives the structure, shapes and dtypes of params and optimiser state."""
+    which must be of ``cfg`` (up to ``epochs`` with a constant lr: more epochs continue the
+    run; a cosine schedule's horizon is its epochs); ``fresh`` (``init_state``'s) gives the
+    structure, shapes and dtypes of params, optimiser state and EMA. A checkpoint saved before a
+    config field existed compares as that field's default."""
     ckpt, epoch, meta = open_run(ckpt_dir, "policy", epoch)
-    diff = config_differences(meta["config"]["train"], to_dict(cfg))
-    diff = [d for d in diff if not d.startswith("epochs:")]  # more epochs = continue training
+    saved = to_dict(from_dict(PolicyTrainConfig, meta["config"]["train"]))
+    diff = config_differences(saved, to_dict(cfg))
+    if cfg.lr_schedule == "constant":  # more epochs = continue training
+        diff = [d for d in diff if not d.startswith("epochs:")]
     if diff:
         raise ValueError(f"{ckpt_dir}: checkpoint config differs from the requested one: {diff}")
-    items, _ = ckpt.restore({"params": fresh.params, "opt_state": fresh.opt_state, "extra": None},
-                            step=epoch)
+    names = {"params": fresh.params, "opt_state": fresh.opt_state, "extra": None}
+    if fresh.ema is not None:
+        names["ema"] = fresh.ema
+    items, _ = ckpt.restore(names, step=epoch)
     extra = items["extra"]
     state = TrainState(
         params=items["params"],
         opt_state=items["opt_state"],
         step=jnp.asarray(extra["step"], jnp.int32),
         epoch=jnp.asarray(extra["epoch"], jnp.int32),
+        ema=items.get("ema"),
     )
     return state, list(meta.get("losses", [])), list(meta.get("evals", []))

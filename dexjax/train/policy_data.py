@@ -1,12 +1,14 @@
 """The policy's training data: normalisation, all demo frames on the device, and its windows.
 
-Shape letters: F frames of all demos concatenated, W training windows, B batch, L past states,
-N chunk length, A = 25 action dims.
+Shape letters: F frames of all demos concatenated, W training windows, D demos, B batch, L past
+states, N chunk length, A = 25 action dims, O the object input's size (PolicyConfig.object_dim).
 
 Windows (the convention of dexjax.models.policy, shared with dexjax.evaluate.rollout): a window is
 anchored at a demo frame t (every t = 0 .. T-1 of every demo).
-    input:  robot_state[t-L+1 .. t] [L, A] and object_pose[t] [7]; frames before the demo's first
-            are the first state repeated, flagged in ``state_pad`` (True = padding);
+    input:  robot_state[t-L+1 .. t] [L, A] and the object input at t [O] (dexjax.spaces.
+            object_features of the policy's object_input: object_pose[t] [7], with
+            "pose_reach" also its position from the wrist of the state at t); frames before the
+            demo's first are the first state repeated, flagged in ``state_pad`` (True = padding);
     target: actions[t-L+n .. t-L+n+N-1] [N, A]; frames outside the demo are the first / last
             action repeated (holding still), flagged in ``target_pad``; in the policy's
             chunk_frame: for "anchor", relative to robot_state[t-L+n] (the state sensed just
@@ -20,7 +22,7 @@ tau[L-n .. L-n+H-1] (0-based; the paper's tau[L-n+k], k = 1..H) are then actions
 which the closed loop executes after sensing frame t.
 
 Chunks are normalised with the chunk mean/std the VAE was trained with, input states with the
-prior's state mean/std (both saved with the VAE), the object pose with the demos' own mean/std
+prior's state mean/std (both saved with the VAE), the object input with the demos' own mean/std
 (std clipped at STD_FLOOR = 1e-2); all saved with the checkpoint. Both heads see the same inputs
 and targets.
 """
@@ -38,13 +40,14 @@ from dexjax.data.windows import STD_FLOOR
 from dexjax.models.policy import PolicyConfig
 from dexjax.sim import noise
 from dexjax.spaces import ACTION_DIM, chunk_in_frame, object_features, plan_states
+from dexjax.train.policy_config import PolicyTrainConfig, batch_rows, steps_per_epoch
 
 
 @struct.dataclass
 class Normalizer:
     """Per-dimension statistics. action_mean/std [A]: chunks in their frame (the VAE's);
-    state_mean/std [A]: robot states (the prior's frames); object_mean/std [10] of the object
-    features (dexjax.spaces.object_features; the demos')."""
+    state_mean/std [A]: robot states (the prior's frames); object_mean/std [O] of the object
+    input (dexjax.spaces.object_features; the demos')."""
 
     action_mean: jax.Array
     action_std: jax.Array
@@ -74,7 +77,9 @@ class PolicyData:
 
     states, actions: [F, A] physical units (world); object_pose: [F, 7] physical (world);
     frame: [W] int32 global index of each window's latest state t; first, last: [W] int32 global
-    index of the first and last frame of that demo; norm: the Normalizer applied per batch."""
+    index of the first and last frame of that demo; demo_first, demo_windows: [D] int32 index of
+    each demo's first window and its number of windows (its windows are contiguous); norm: the
+    Normalizer applied per batch."""
 
     norm: Normalizer
     states: jax.Array
@@ -83,15 +88,21 @@ class PolicyData:
     frame: jax.Array
     first: jax.Array
     last: jax.Array
+    demo_first: jax.Array
+    demo_windows: jax.Array
 
     @property
     def num_windows(self) -> int:
         return int(self.frame.shape[0])
 
+    @property
+    def num_demos(self) -> int:
+        return int(self.demo_first.shape[0])
+
 
 @struct.dataclass
 class Batch:
-    """states [B, L, A], state_pad [B, L] bool, object_pose [B, 10] (object features), target
+    """states [B, L, A], state_pad [B, L] bool, object_pose [B, O] (the object input), target
     [B, N, A], target_pad [B, N] bool; all normalised."""
 
     states: jax.Array
@@ -101,17 +112,18 @@ class Batch:
     target_pad: jax.Array
 
 
-
-def demo_object_features(demo) -> np.ndarray:
-    """[T, 10] the policy's object input at every frame of a demo: object_features of the
-    object pose and the robot state sensed with it."""
+def demo_object_features(demo, object_input: str) -> np.ndarray:
+    """[T, O] the policy's object input at every frame of a demo: object_features (of kind
+    ``object_input``) of the object pose and the robot state sensed with it."""
     return np.asarray(object_features(jnp.asarray(demo.object_pose, jnp.float32),
-                                      jnp.asarray(demo.robot_state, jnp.float32)))
+                                      jnp.asarray(demo.robot_state, jnp.float32), object_input))
 
 
-def make_normalizer(action_mean, action_std, state_mean, state_std, demos: Sequence) -> Normalizer:
-    """The VAE's chunk and state statistics plus the object-pose mean/std of ``demos``."""
-    obj = np.concatenate([demo_object_features(d) for d in demos]).astype(np.float64)
+def make_normalizer(action_mean, action_std, state_mean, state_std, demos: Sequence,
+                    object_input: str = PolicyConfig.object_input) -> Normalizer:
+    """The VAE's chunk and state statistics plus the mean/std over ``demos`` of the object input
+    ``object_input`` (PolicyConfig.object_input)."""
+    obj = np.concatenate([demo_object_features(d, object_input) for d in demos], dtype=np.float64)
     if not np.all(np.isfinite(obj)):
         raise ValueError("demos: object_pose has NaN or infinite values")
     stats = []
@@ -133,7 +145,7 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
     """Concatenate the demos (normalised) and list the window anchors t = 0 .. T-1 of each."""
     if len(demos) == 0:
         raise ValueError("make_policy_data: no demos given")
-    states, actions, obj, frame, first, last = [], [], [], [], [], []
+    states, actions, obj, frame, first, last, starts = [], [], [], [], [], [], []
     offset = 0
     for i, d in enumerate(demos):
         t = d.num_frames
@@ -148,6 +160,7 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
         frame.append(offset + np.arange(t))
         first.append(np.full(t, offset))
         last.append(np.full(t, offset + t - 1))
+        starts.append(offset)
         offset += t
     cat = lambda xs, dt=jnp.float32: jnp.asarray(np.concatenate(xs), dt)
     return PolicyData(
@@ -158,6 +171,8 @@ def make_policy_data(demos: Sequence, norm: Normalizer) -> PolicyData:
         frame=cat(frame, jnp.int32),
         first=cat(first, jnp.int32),
         last=cat(last, jnp.int32),
+        demo_first=jnp.asarray(starts, jnp.int32),
+        demo_windows=jnp.asarray([d.num_frames for d in demos], jnp.int32),
     )
 
 
@@ -203,8 +218,35 @@ def gather_batch(data: PolicyData, cfg: PolicyConfig, widx: jax.Array,
     return Batch(
         states=data.norm.states(states),
         state_pad=spad,
-        object_pose=data.norm.object_pose(object_features(obj[:, -1], states[:, -1])),
+        object_pose=data.norm.object_pose(object_features(obj[:, -1], states[:, -1],
+                                                          cfg.object_input)),
         target=data.norm.chunks(chunk_in_frame(data.actions[ti], states[:, cfg.anchor_index],
                                                cfg.chunk_frame)),
         target_pad=tpad,
     )
+
+
+def one_window_per_demo(key: jax.Array, demo_first: jax.Array,
+                        demo_windows: jax.Array) -> jax.Array:
+    """[D] int32: one window of each demo, at a uniformly random anchor frame (ACT's
+    EpisodicDataset), in a random order (its shuffled DataLoader). demo_first, demo_windows [D]
+    as in PolicyData."""
+    k_t, k_order = jax.random.split(key)
+    widx = demo_first + jax.random.randint(k_t, demo_first.shape, 0, demo_windows)
+    return jax.random.permutation(k_order, widx)
+
+
+def epoch_windows(cfg: PolicyTrainConfig, data: PolicyData,
+                  key: jax.Array) -> tuple[jax.Array, jax.Array | None]:
+    """The windows of one epoch of ``cfg.epoch_unit`` in steps: (widx [S, B] indices into
+    data.frame, valid [S, B] bool or None), S = steps_per_epoch, B = batch_rows. "windows": a
+    random permutation of all W windows, its first S x B (valid None: every row is real).
+    "act": ``one_window_per_demo``, then rows of window 0 to fill the last batch, flagged False
+    in ``valid`` (masked out of the loss). Jit-able (W, D static)."""
+    w, d = data.num_windows, data.num_demos
+    b, steps = batch_rows(cfg, w, d), steps_per_epoch(cfg, w, d)
+    if cfg.epoch_unit == "windows":
+        return jax.random.permutation(key, w)[: steps * b].reshape(steps, b), None
+    widx = one_window_per_demo(key, data.demo_first, data.demo_windows)
+    widx = jnp.concatenate([widx, jnp.zeros(steps * b - d, widx.dtype)])
+    return widx.reshape(steps, b), (jnp.arange(steps * b) < d).reshape(steps, b)

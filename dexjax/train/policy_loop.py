@@ -1,7 +1,7 @@
 """Training the policy by behaviour cloning: the optimiser, the epoch, the whole run as a pure
 function, and the checkpointed epoch-by-epoch driver.
 
-Shape letters: W training windows, B batch.
+Shape letters: W training windows, D demos, B batch, S seeds.
 
 One function trains: ``make_epochs(cfg, decode)(state, data, run_key, length)``, ``length``
 epochs in one ``lax.scan``. Built on it:
@@ -9,10 +9,16 @@ epochs in one ``lax.scan``. Built on it:
   keys, e.g. a sweep on a GPU);
 - ``fit_seeds``: several seeds at once, their states stacked and every epoch one call of the
   vmapped ``make_epochs``, with orbax checkpoints per seed (resume) and per-seed ``eval_fn`` hooks
-  every ``eval_every`` epochs (``fit``: one seed); ``train_policies`` / ``train_policy`` do
-  everything from a demos folder and a VAE checkpoint, and are what the quickstart, the CLI and
-  the studies call. The data and its windows: dexjax.train.policy_data; the loss:
-dexjax.train.policy_loss; checkpoints: dexjax.train.policy_checkpoint.
+  (or one ``eval_stacked`` hook for all seeds) every ``eval_every`` epochs (``fit``: one seed);
+  ``train_policies`` / ``train_policy`` do everything from a demos folder and a VAE checkpoint,
+  and are what the quickstart, the CLI and the studies call.
+
+The data and its windows: dexjax.train.policy_data; the loss: dexjax.train.policy_loss; the
+optimiser, lr schedule and EMA: dexjax.train.policy_optim; the seed axis: dexjax.train.
+policy_seeds; checkpoints: dexjax.train.policy_checkpoint; what an epoch is and its step counts:
+dexjax.train.policy_config (epoch_unit, steps_per_epoch). With ``ema_decay`` > 0 the state
+carries an EMA of the params (updated after every step); it is the policy that snapshots,
+evaluations, results and ``load_policy`` give.
 """
 
 from __future__ import annotations
@@ -34,67 +40,69 @@ from dexjax.models.policy import PolicyConfig, init_policy
 from dexjax.results import ResultsDir
 from dexjax.sim.demos import load_demos
 from dexjax.spaces import loss_weights
-from dexjax.train.checkpoint import Checkpointer
-from dexjax.train.policy_checkpoint import TrainedPolicy, TrainState, restore_state, save_policy
-from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_checkpoint import TrainedPolicy, TrainState, save_policy
+from dexjax.train.policy_config import PolicyTrainConfig, progress_columns
 from dexjax.train.policy_data import (
     Normalizer,
     PolicyData,
+    epoch_windows,
     gather_batch,
     make_normalizer,
     make_policy_data,
 )
 from dexjax.train.policy_loss import Decoder, make_decoder, policy_loss
+from dexjax.train.policy_optim import ema_update, make_optimizer, run_steps
+from dexjax.train.policy_seeds import resume_seeds, stacked_epochs, stacked_rows, unstack
 from dexjax.train.vae_checkpoint import load_vae
 
 
-def make_optimizer(cfg: PolicyTrainConfig) -> optax.GradientTransformation:
-    return optax.chain(
-        optax.clip_by_global_norm(cfg.grad_clip), optax.adamw(cfg.lr, weight_decay=cfg.weight_decay)
-    )
-
-
-def init_state(cfg: PolicyTrainConfig, key: jax.Array) -> TrainState:
+def init_state(cfg: PolicyTrainConfig, key: jax.Array,
+               total_steps: int | None = None) -> TrainState:
+    """Fresh params, optimiser state (``make_optimizer(cfg, total_steps)``'s) and, with
+    ema_decay > 0, the EMA started at the params."""
     params = init_policy(cfg.policy, key)
     return TrainState(
         params=params,
-        opt_state=make_optimizer(cfg).init(params),
+        opt_state=make_optimizer(cfg, total_steps).init(params),
         step=jnp.zeros((), jnp.int32),
         epoch=jnp.zeros((), jnp.int32),
+        ema=params if cfg.ema_decay > 0 else None,
     )
 
 
 def make_epoch(
     cfg: PolicyTrainConfig, decode: Decoder | None
 ) -> Callable[[TrainState, PolicyData, jax.Array], tuple[TrainState, dict]]:
-    """epoch(state, data, key) -> (state, mean metrics): one shuffled pass over the windows
-    (W // B steps of B windows; the remainder is dropped, differently each epoch). Pure."""
-    opt = make_optimizer(cfg)
+    """epoch(state, data, key) -> (state, mean metrics): one epoch of ``cfg.epoch_unit``
+    (``epoch_windows``: "windows" = W // B steps of B windows, the remainder dropped differently
+    each epoch; "act" = one window per demo, the last batch's padded rows masked out and the
+    metrics weighed by real rows), the EMA updated after every step. Pure."""
     grad_fn = jax.value_and_grad(policy_loss, has_aux=True)
 
     def epoch(state: TrainState, data: PolicyData, key: jax.Array):
+        opt = make_optimizer(cfg, run_steps(cfg, data))
         weights = loss_weights(data.norm.action_std, cfg.tolerances)
-        w = data.frame.shape[0]
-        bsz = min(cfg.batch_size, w)
-        steps = w // bsz
         k_perm, k_steps = jax.random.split(key)
-        order = jax.random.permutation(k_perm, w)[: steps * bsz].reshape(steps, bsz)
+        order, valid = epoch_windows(cfg, data, k_perm)
+        steps = order.shape[0]
 
         def one_step(st, xs):
-            widx, k = xs
+            widx, ok, k = xs
             batch = gather_batch(data, cfg.policy, widx, jax.random.fold_in(k, 1), cfg.obs_noise)
-            (_, metrics), grads = grad_fn(st.params, cfg, decode, batch, k, True, weights)
+            (_, metrics), grads = grad_fn(st.params, cfg, decode, batch, k, True, weights, ok)
             updates, opt_state = opt.update(grads, st.opt_state, st.params)
-            st = st.replace(
-                params=optax.apply_updates(st.params, updates),
-                opt_state=opt_state,
-                step=st.step + 1,
-            )
+            params = optax.apply_updates(st.params, updates)
+            st = st.replace(params=params, opt_state=opt_state, step=st.step + 1,
+                            ema=ema_update(st.ema, params, cfg.ema_decay))
             return st, metrics
 
-        state, metrics = jax.lax.scan(one_step, state, (order, jax.random.split(k_steps, steps)))
+        xs = (order, valid, jax.random.split(k_steps, steps))
+        state, metrics = jax.lax.scan(one_step, state, xs)
         state = state.replace(epoch=state.epoch + 1)
-        return state, jax.tree.map(jnp.mean, metrics)
+        if valid is None:
+            return state, jax.tree.map(jnp.mean, metrics)
+        rows = jnp.sum(valid, axis=1).astype(jnp.float32)
+        return state, jax.tree.map(lambda m: jnp.sum(m * rows) / jnp.sum(rows), metrics)
 
     return epoch
 
@@ -107,8 +115,9 @@ def epoch_key(run_key: jax.Array, epoch) -> jax.Array:
 @struct.dataclass
 class TrainResult:
     """state: the final TrainState; losses: [epochs] mean training loss per epoch;
-    snapshots: params after every ``eval_every`` epochs, stacked on a leading axis [S, ...]
-    (S = epochs // eval_every; None when eval_every is 0)."""
+    snapshots: the policy's params (the EMA ones with ema_decay > 0) after every ``eval_every``
+    epochs, stacked on a leading axis [K, ...] (K = epochs // eval_every; None when eval_every
+    is 0)."""
 
     state: TrainState
     losses: jax.Array
@@ -144,13 +153,13 @@ def make_train(
 
     def train(key: jax.Array) -> TrainResult:
         k_init, k_run = jax.random.split(key)
-        state = init_state(cfg, k_init)
+        state = init_state(cfg, k_init, run_steps(cfg, data))
         losses, snapshots = [], None
         if blocks:
 
             def block(st, _):
                 st, ls = epochs(st, data, k_run, every)
-                return st, (ls, st.params)
+                return st, (ls, st.policy_params)
 
             state, (ls, snapshots) = jax.lax.scan(block, state, None, length=blocks)
             losses.append(ls.reshape(-1))
@@ -176,8 +185,9 @@ def _check_vae_matches(cfg: PolicyConfig, vae_cfg) -> None:
 
 @dataclasses.dataclass
 class FitResult:
-    """params: final policy params; losses: [epochs] training loss per epoch; evals: the rows
-    eval_fn returned ({"epoch": e, **row}); policy: the TrainedPolicy (for evaluation)."""
+    """params: the final params the optimiser holds; losses: [epochs] training loss per epoch;
+    evals: the rows eval_fn returned ({"epoch": e, **row}); policy: the TrainedPolicy for
+    evaluation (its params the EMA ones when ema_decay > 0, else ``params``)."""
 
     params: Any
     losses: list[float]
@@ -190,51 +200,6 @@ def seed_config(cfg: PolicyTrainConfig, seed: int) -> PolicyTrainConfig:
     return dataclasses.replace(cfg, seed=int(seed))
 
 
-def _stack(trees: Sequence[Any]) -> Any:
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def _unstack(tree: Any, i: int) -> Any:
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-def _stacked_epochs(epochs: Callable, num_seeds: int) -> Callable:
-    """``epochs`` (make_epochs') on states stacked over ``num_seeds`` seeds, jitted:
-    (states, data, run_keys [S, 2], length) -> (states, losses [S, length]). One seed runs
-    ``epochs`` itself on the seed's state: the program of a one-seed run (the quickstart) is
-    then the one it was before seeds were stacked, and so are its numbers (a vmap of one turns
-    the matmuls into batched ones, whose float rounding differs: the quickstart's direct policy
-    then ended 4.8 / 5.3 cm from the goal instead of 4.7 / 5.2)."""
-    if num_seeds > 1:
-        return jax.jit(jax.vmap(epochs, in_axes=(0, None, 0, None)), static_argnums=3)
-    one = jax.jit(epochs, static_argnums=3)
-
-    def run(states, data, run_keys, length):
-        state, losses = one(_unstack(states, 0), data, run_keys[0], length)
-        return jax.tree.map(lambda x: x[None], (state, losses))
-
-    return run
-
-
-def _resume(ckpt_dirs, cfgs, fresh, log):
-    """The stacked states, losses and evals to resume ``fit_seeds`` from: every seed at the
-    latest epoch all of them have a checkpoint of (a run stopped while it saved the seeds one
-    after the other leaves some one checkpoint ahead); (fresh, [], []) without checkpoints."""
-    latest = [Checkpointer(d).latest_step() if d is not None else None for d in ckpt_dirs]
-    if all(e is None for e in latest):
-        return fresh, [[] for _ in cfgs], [[] for _ in cfgs]
-    if any(e is None for e in latest):
-        raise ValueError(f"checkpoints {dict(zip(map(str, ckpt_dirs), latest))}: some seeds of "
-                         "this run have checkpoints and some none; expected all or none (move "
-                         "the folders without one away, or train those seeds apart)")
-    epoch = min(latest)
-    parts = [restore_state(d, c, _unstack(fresh, i), epoch)
-             for i, (d, c) in enumerate(zip(ckpt_dirs, cfgs))]
-    if log:
-        log(f"resumed {len(cfgs)} seed(s) from their checkpoints at epoch {epoch}")
-    return _stack([p[0] for p in parts]), [p[1] for p in parts], [p[2] for p in parts]
-
-
 def fit_seeds(
     cfg: PolicyTrainConfig,
     data: PolicyData,
@@ -245,6 +210,7 @@ def fit_seeds(
     ckpt_dirs: Sequence[str | Path | None] | None = None,
     eval_fns: Sequence[Callable[[TrainedPolicy, int], dict] | None] | None = None,
     log: Callable[[str], None] | None = print,
+    eval_stacked: Callable[[TrainedPolicy, int], list[dict]] | None = None,
 ) -> list[FitResult]:
     """Train one run per seed, all at once: their states stacked on a leading seed axis and each
     epoch one call of the jitted, vmapped ``make_epochs`` (the epochs of ``make_train`` with key
@@ -261,17 +227,25 @@ def fit_seeds(
             epochs; returns a dict of scalars (e.g. an aggregate of ``evaluate.evaluate_c``),
             kept in that seed's ``evals``.
         log: progress lines (None = quiet).
+        eval_stacked: instead of eval_fns, one call for all seeds every ``eval_every`` epochs:
+            eval_stacked(policy, epochs_done) with ONE TrainedPolicy whose params are stacked
+            on a leading seed axis [S, ...] in the order of ``seeds`` (the EMA params with
+            ema_decay > 0; its cfg is ``cfg``, whose seed is not the seeds'); it returns one
+            dict of scalars per seed, in that order, kept in each seed's ``evals``.
 
     Returns:
         one FitResult per seed, in the order of ``seeds``.
 
     Raises:
-        ValueError: repeated seeds, a list whose length is not the number of seeds, or some
-            seeds with checkpoints and others without.
+        ValueError: repeated seeds, a list whose length is not the number of seeds, some seeds
+            with checkpoints and others without, both eval_fns and eval_stacked, or an
+            eval_stacked that returns other than one row per seed.
     """
     seeds = [int(s) for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds {seeds}: expected at least one, all distinct")
+    if eval_fns is not None and eval_stacked is not None:
+        raise ValueError("fit_seeds: both eval_fns and eval_stacked given; expected one of them")
     ckpt_dirs = list(ckpt_dirs) if ckpt_dirs is not None else [None] * len(seeds)
     eval_fns = list(eval_fns) if eval_fns is not None else [None] * len(seeds)
     for name, items in (("ckpt_dirs", ckpt_dirs), ("eval_fns", eval_fns)):
@@ -283,30 +257,37 @@ def fit_seeds(
         vae_cfg, vae_params = None, None
     cfgs = [seed_config(cfg, s) for s in seeds]
     decode = make_decoder(vae_cfg, vae_params, cfg.policy, norm)
-    run = _stacked_epochs(make_epochs(cfg, decode), len(seeds))
+    run = stacked_epochs(make_epochs(cfg, decode), len(seeds))
     keys = jnp.stack([jnp.stack(jax.random.split(jax.random.PRNGKey(s))) for s in seeds])
     k_init, k_run = keys[:, 0], keys[:, 1]
-    fresh = jax.vmap(functools.partial(init_state, cfg))(k_init)
-    state, losses, evals = _resume(ckpt_dirs, cfgs, fresh, log)
-    snapshot = lambda st, i: TrainedPolicy(cfgs[i], _unstack(st.params, i), norm, vae_cfg,
-                                           vae_params)
+    fresh = jax.vmap(functools.partial(init_state, cfg, total_steps=run_steps(cfg, data)))(k_init)
+    state, losses, evals = resume_seeds(ckpt_dirs, cfgs, fresh, log)
+    snapshot = lambda st, i: TrainedPolicy(cfgs[i], unstack(st.policy_params, i), norm,
+                                           vae_cfg, vae_params)
     t0 = time.perf_counter()
     while (e := int(state.epoch[0])) < cfg.epochs:
         state, ls = run(state, data, k_run, 1)
         e += 1
         for i in range(len(seeds)):
             losses[i].append(float(ls[i, 0]))
-            if cfg.eval_every and e % cfg.eval_every == 0 and eval_fns[i] is not None:
-                evals[i].append({S.EPOCH: e, **eval_fns[i](snapshot(state, i), e)})
+        if cfg.eval_every and e % cfg.eval_every == 0:
+            rows = (stacked_rows(eval_stacked, TrainedPolicy(cfg, state.policy_params, norm,
+                                                              vae_cfg, vae_params), e, len(seeds))
+                    if eval_stacked is not None else
+                    [None if f is None else f(snapshot(state, i), e)
+                     for i, f in enumerate(eval_fns)])
+            for ev, row in zip(evals, rows):
+                if row is not None:
+                    ev.append({S.EPOCH: e, **row})
         if log and (e == 1 or e % max(1, cfg.epochs // 10) == 0 or e == cfg.epochs):
             shown = " ".join(f"{ls_i[-1]:.4f}" for ls_i in losses)
             log(f"epoch {e}/{cfg.epochs} loss {shown} ({time.perf_counter() - t0:.1f} s)")
         if e == cfg.epochs or (cfg.checkpoint_every and e % cfg.checkpoint_every == 0):
             for i, d in enumerate(ckpt_dirs):
                 if d is not None:
-                    save_policy(d, _unstack(state, i), norm, cfgs[i], vae_cfg, vae_params,
+                    save_policy(d, unstack(state, i), norm, cfgs[i], vae_cfg, vae_params,
                                 losses[i], evals[i])
-    return [FitResult(params=_unstack(state.params, i), losses=losses[i], evals=evals[i],
+    return [FitResult(params=unstack(state.params, i), losses=losses[i], evals=evals[i],
                       policy=snapshot(state, i)) for i in range(len(seeds))]
 
 
@@ -333,6 +314,7 @@ def train_policies(
     out_dirs: Sequence[str | Path | None] | None = None,
     eval_fns: Sequence[Callable[[TrainedPolicy, int], dict] | None] | None = None,
     log: Callable[[str], None] | None = print,
+    eval_stacked: Callable[[TrainedPolicy, int], list[dict]] | None = None,
 ) -> list[FitResult]:
     """Everything from a demos folder (or list of Demo) and a VAE checkpoint, for several seeds
     trained together (``fit_seeds``).
@@ -344,8 +326,8 @@ def train_policies(
             the same inputs and targets.
         seeds: the training seeds.
         out_dirs: per seed, a results folder: config.json (``seed_config``), checkpoints/,
-            tables/policy_loss.csv (+ evals); None: none.
-        eval_fns: per seed, ``fit_seeds``'s hook.
+            tables/policy_loss.csv (epoch, loss, steps, samples; + evals); None: none.
+        eval_fns, eval_stacked: ``fit_seeds``'s hooks (per seed, or one for all seeds).
     """
     if isinstance(demos, (str, Path)):
         demos, _ = load_demos(demos)
@@ -358,7 +340,8 @@ def train_policies(
         raise ValueError(f"the VAE's chunk_frame is {vae_cfg.chunk_frame!r} and the policy's "
                          f"{cfg.policy.chunk_frame!r}; expected the same (the VAE's statistics "
                          "normalise both heads' chunks)")
-    norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos)
+    norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos,
+                           cfg.policy.object_input)
     data = make_policy_data(demos, norm)
     out_dirs = list(out_dirs) if out_dirs is not None else [None] * len(seeds)
     if len(out_dirs) != len(seeds):
@@ -369,11 +352,16 @@ def train_policies(
         if rd is not None:
             rd.write_config(seed_config(cfg, seed), study="policy")
     results = fit_seeds(cfg, data, norm, vae_cfg, vae_params, seeds,
-                        [None if rd is None else rd.checkpoint_dir for rd in rds], eval_fns, log)
+                        [None if rd is None else rd.checkpoint_dir for rd in rds], eval_fns, log,
+                        eval_stacked)
+    progress = [progress_columns(cfg, e, data.num_windows, data.num_demos)
+                for e in range(1, cfg.epochs + 1)]
     for rd, result in zip(rds, results):
         if rd is not None:
             rd.write_table(S.POLICY_LOSS_TABLE.name,
-                           [{S.EPOCH: i + 1, S.LOSS: v} for i, v in enumerate(result.losses)])
+                           [{S.EPOCH: i + 1, S.LOSS: v, S.STEPS: p[S.STEPS],
+                             S.SAMPLES: p[S.SAMPLES]}
+                            for i, (v, p) in enumerate(zip(result.losses, progress))])
             if result.evals:
                 rd.write_table(S.POLICY_EVALS_TABLE.name, result.evals)
     return results
@@ -400,10 +388,11 @@ def trained_from_result(
     snapshot: int | None = None,
     seed_index: int | None = None,
 ) -> TrainedPolicy:
-    """A TrainedPolicy from ``make_train``'s output: the final params or snapshot ``snapshot``,
-    of seed ``seed_index`` when the result was vmapped over seeds."""
+    """A TrainedPolicy from ``make_train``'s output: the final policy params (the EMA ones with
+    ema_decay > 0) or snapshot ``snapshot``, of seed ``seed_index`` when the result was vmapped
+    over seeds."""
     params = (
-        result.state.params
+        result.state.policy_params
         if snapshot is None
         else jax.tree.map(
             lambda x: x[:, snapshot] if seed_index is not None else x[snapshot], result.snapshots

@@ -6,7 +6,8 @@ Loss: mean over batch, frames and dims of c_a (tau - chunk)^2 where chunk = deco
 the latent head (the frozen VAE decoder: gradients flow only into the policy) and pi(.) for the
 direct head, c [A] the per-dimension weights of the task's tolerances (dexjax.spaces.
 loss_weights, the same as the VAE's); padded target frames count unless ``loss_on_padding`` is
-off; plus the style latent's KL * weight when that option is on.
+off; plus the style latent's KL * weight when that option is on. Rows flagged False in ``valid``
+(the padding of a partial batch) count for nothing: the loss is that of the real rows alone.
 """
 
 from __future__ import annotations
@@ -58,9 +59,11 @@ def policy_loss(
     key: jax.Array,
     train: bool = True,
     weights: jax.Array | None = None,
+    valid: jax.Array | None = None,
 ) -> tuple[jax.Array, dict]:
     """The BC loss on one batch (see the module docstring); weights [A] on the squared error of
-    each dimension (None = ones). Returns (loss, metrics)."""
+    each dimension (None = ones); valid [B] bool, the real rows (None = all). Returns
+    (loss, metrics)."""
     pc = cfg.policy
     k_drop, k_style = jax.random.split(key)
     pred, kl = ACTPolicy(pc).apply(
@@ -76,7 +79,12 @@ def policy_loss(
     c = jnp.ones(tau.shape[-1], tau.dtype) if weights is None else weights
     err = jnp.mean(c * (tau - batch.target) ** 2, axis=-1)  # [B, N]
     w = jnp.ones_like(err) if cfg.loss_on_padding else (~batch.target_pad).astype(err.dtype)
+    if valid is None:
+        kl = jnp.mean(kl)
+    else:
+        rows = valid.astype(err.dtype)
+        w = w * rows[:, None]
+        kl = jnp.sum(kl * rows) / jnp.maximum(jnp.sum(rows), 1.0)
     mse = jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
-    kl = jnp.mean(kl)
     loss = mse + (pc.style_kl_weight * kl if pc.style_latent else 0.0)
     return loss, {S.LOSS: loss, "mse": mse, "kl": kl}

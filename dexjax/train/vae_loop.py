@@ -35,6 +35,7 @@ from dexjax.results import ResultsDir, write_csv
 from dexjax.spaces import loss_weights
 from dexjax.train.checkpoint import Checkpointer, config_differences
 from dexjax.train.metrics import MetricsLog, action_errors
+from dexjax.train.schedule import warmup_cosine
 from dexjax.train.vae_checkpoint import TrainState, restore_state, run_config, save_state
 from dexjax.train.vae_config import TrainConfig
 from dexjax.train.vae_data import VAEData, chunks_at, make_data, sample_batch
@@ -42,13 +43,8 @@ from dexjax.train.vae_data import VAEData, chunks_at, make_data, sample_batch
 
 def make_optimizer(train_cfg: TrainConfig) -> optax.GradientTransformation:
     """Global-norm clipping, then AdamW on a linear warm-up + cosine decay schedule."""
-    schedule = optax.warmup_cosine_decay_schedule(
-        init_value=0.0,
-        peak_value=train_cfg.lr,
-        warmup_steps=train_cfg.warmup_steps,
-        decay_steps=train_cfg.steps,
-        end_value=train_cfg.lr * train_cfg.end_lr_frac,
-    )
+    schedule = warmup_cosine(train_cfg.lr, train_cfg.warmup_steps, train_cfg.steps,
+                             train_cfg.end_lr_frac)
     return optax.chain(
         optax.clip_by_global_norm(train_cfg.grad_clip),
         optax.adamw(schedule, weight_decay=train_cfg.weight_decay),
