@@ -324,13 +324,17 @@ SWEEP_TABLE = TableSpec(
     "sweep", "one (D, N, seed) of the VAE sweep (experiments/vae_sweep.py)",
     (LATENT_DIM, CHUNK_LEN, SEED, COMPRESSION, TRAIN_WINDOWS, *VALIDATION, FINAL_TRAIN_LOSS,
      SEEDS_IN_PROGRAM, COMPILE_S, TRAIN_S, TRAIN_S_PER_SEED))
+DIAGNOSTICS_TABLE = TableSpec(
+    "diagnostics", "one evaluated epoch of one training seed of a study policy "
+    "(dexjax.train.policy_diagnostics; dexjax.study.Diagnosed)",
+    (METHOD, HEAD, NUM_DEMOS, TRAIN_SEED, EPOCH, EPOCH_UNIT, STEPS, SAMPLES, *DIAGNOSTIC_COLUMNS))
 REAL_SEQUENCE_TABLE = TableSpec(
     "real_sequence", "one finger of one frame of the retargeted real sequence",
     (FRAME, FINGER, RESIDUAL_M, CONVERGED))
 
 TABLES: dict[str, TableSpec] = {t.name: t for t in (
     EPISODES_TABLE, AGGREGATE_TABLE, CURVES_TABLE, POLICY_LOSS_TABLE, POLICY_EVALS_TABLE,
-    VAE_METRICS_TABLE, SWEEP_TABLE, REAL_SEQUENCE_TABLE)}
+    VAE_METRICS_TABLE, SWEEP_TABLE, DIAGNOSTICS_TABLE, REAL_SEQUENCE_TABLE)}
 """Every table dexjax writes, by file stem."""
 
 RENAMES: dict[str, dict[str, Column]] = {

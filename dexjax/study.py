@@ -240,7 +240,8 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
     evaluate = hook
     if diagnostics:  # the data normalised as train_policies normalises it (its Normalizer)
         vae = load_vae(prep.vae_dir)
-        norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos)
+        norm = make_normalizer(vae.mean, vae.std, vae.state_mean, vae.state_std, demos,
+                               tcfg.policy.object_input)
         heldout = prep.demos[len(demos):] or demos
         evaluate = Diagnosed(hook, vae, make_policy_data(demos, norm),
                              make_policy_data(heldout, norm),
@@ -250,6 +251,11 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
     if any(epochs not in hook.evaluated_epochs(j) for j in range(len(todo))):
         evaluate(stack_policies([f.policy for f in fits]), epochs)  # the last epoch, always
     return rows + [r for log_ in hook.logs for r in log_.rows]
+
+
+def read_diagnostics(folders) -> list[dict]:
+    """Every diagnostics row (``Diagnosed``) of the study policy folders ``folders``."""
+    return [r for f in folders for r in read_rows(Path(f) / DIAGNOSTICS_FILE)]
 
 
 def stack_policies(policies: Sequence) -> Any:

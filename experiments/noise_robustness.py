@@ -34,6 +34,7 @@ from dexjax.study import (
     check_study_folder,
     method_folder,
     method_pipeline,
+    read_diagnostics,
     shard_jobs,
     split_rows,
     study_record,
@@ -53,6 +54,9 @@ class NoiseRobustnessConfig:
         eval_every: epochs between closed-loop evaluations.
         noise_levels: factors on the paper's observation noise.
         seeds: training seeds (each head is trained once per seed; the seeds train together).
+        diagnostics: at every evaluation, measure each policy's BC error on its demos and the
+            held-out ones, its latent against the encoder's posterior, the decoder's and its own
+            parameters' sensitivity (dexjax.train.policy_diagnostics): tables/diagnostics.csv.
     """
 
     base: QuickstartConfig = QuickstartConfig()
@@ -62,6 +66,7 @@ class NoiseRobustnessConfig:
     eval_every: int = 50
     noise_levels: tuple[float, ...] = (0.0, 1.0)
     seeds: tuple[int, ...] = (0, 1)
+    diagnostics: bool = True
 
     def __post_init__(self):
         if self.num_demos < 1 or self.epochs < 1 or self.eval_every < 1 or not self.seeds:
@@ -99,6 +104,7 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
                                    cfg.noise_levels,
                                    [folder / f"policy_{head}_seed{seed}" for seed in cfg.seeds],
                                    demos=prep.demos[: cfg.num_demos],
+                                   diagnostics=cfg.diagnostics,
                                    **{S.NUM_DEMOS: cfg.num_demos, S.METHOD: method})
     if shard:
         return None
@@ -106,6 +112,10 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
     agg = aggregate(rows, by=(S.METHOD, S.EPOCH_UNIT, S.HEAD, S.EPOCH, S.NOISE))
     rd.write_table(S.EPISODES_TABLE.name, rows)
     rd.write_table(S.AGGREGATE_TABLE.name, agg)
+    if cfg.diagnostics:
+        rd.write_table(S.DIAGNOSTICS_TABLE.name, read_diagnostics(
+            method_folder(out, m) / f"policy_{h}_seed{s}" for m in methods for h in HEADS
+            for s in cfg.seeds))
     summary = summarise_methods(rows, methods, pipelines)
     rd.write_summary(summary)
     for method, mine in split_rows(agg, S.METHOD).items():

@@ -65,7 +65,8 @@ def fake_study(monkeypatch, tmp_path):
     def train(base, prep, head, seeds, epochs, eval_every, noise_levels, outs, demos=None,
               log=print, **columns):
         calls.append((base, head, columns))
-        return fake_rows(head, seeds, epochs, eval_every, noise_levels, columns[S.METHOD])
+        rows = fake_rows(head, seeds, epochs, eval_every, noise_levels, columns[S.METHOD])
+        return [{**r, **columns} for r in rows]
 
     for mod in (noise_robustness, num_demos):
         monkeypatch.setattr(mod, "prepare", prepare)
