@@ -14,7 +14,7 @@ budget=${2:-540}
 end=$(( $(date +%s) + budget ))
 left() { echo $(( end - $(date +%s) > 1 ? end - $(date +%s) : 1 )); }
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
-study_args=${STUDY_ARGS:---epochs 1200 --eval-every 100 --seeds 0 1 2 --base.eval.episodes 256 --base.eval.backend mjx}
+study_args=${STUDY_ARGS:---epochs 1200 --eval-every 100 --seeds 0 1 2 --base.eval.episodes 256 --base.eval.backend mjx --base.eval.batch 1536}
 names=${CANDIDATES:-constant ema cosine ema_cosine act_recipe paper}
 mkdir -p "$res/logs"
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())" | tee "$res/logs/devices.txt"

@@ -16,5 +16,6 @@ fi
 left=$(( budget - ($(date +%s) - start) - 25 ))
 bash experiments/candidates_gpu.sh "$res" "$left" > "$OUT/candidates.log" 2>&1
 tail -40 "$OUT/candidates.log"
-tar cf "$OUT/results.tar" --exclude='checkpoints' --exclude='prior.npz' "$res"
+# back: 8 files of 16 MiB at most (unpack with `cat results.tgz.* | tar xz`)
+tar czf - --exclude='checkpoints' --exclude='pipeline' "$res" | split -b 15M - "$OUT/results.tgz."
 ls -la "$OUT"
