@@ -148,15 +148,64 @@ def vae_record(pipeline: Path) -> dict:
 
 
 def summarise_methods(rows: Sequence[dict], methods: Sequence[str],
-                      pipelines: dict[str, Path]) -> dict:
+                      pipelines: dict[str, Path], diagnostics: Sequence[dict] = ()) -> dict:
     """summary.json of a study: per method, dexjax.stats.study_summary of its rows (reduction,
-    noise-induced increase, epochs to accuracy, seed-level intervals, NaN episodes) and the
-    VAE's record (``vae_record``)."""
+    noise-induced increase, epochs to accuracy, stability, seed-level intervals, NaN episodes),
+    the VAE's record (``vae_record``) and, with ``diagnostics`` rows, the checkpoint chosen by
+    the held-out loss (``selected_by_heldout_loss``)."""
     out = {}
     for m in methods:
         mine = [r for r in rows if r[S.METHOD] == m]
         out[m] = {**study_summary(mine), "vae": vae_record(pipelines[m])}
+        diag = [d for d in diagnostics if d[S.METHOD] == m]
+        if diag:
+            out[m]["selected_by_heldout_loss"] = selected_by_heldout_loss(mine, diag)
     return out
+
+
+def heldout_choice(diagnostics: Sequence[dict]) -> dict[tuple, int]:
+    """{(head, train_seed): the evaluated epoch of lowest held-out BC loss} (the same rule for
+    both heads; a checkpoint is kept at every evaluation)."""
+    best: dict[tuple, tuple[float, int]] = {}
+    loss = S.HELDOUT_DIAGNOSTIC[S.BC_LOSS]
+    for d in diagnostics:
+        key, value = (d[S.HEAD], d[S.TRAIN_SEED]), (float(d[loss]), int(d[S.EPOCH]))
+        best[key] = min(best.get(key, value), value)
+    return {k: v[1] for k, v in best.items()}
+
+
+def selected_by_heldout_loss(rows: Sequence[dict], diagnostics: Sequence[dict]) -> dict:
+    """The study as if each policy were the checkpoint of its lowest held-out loss
+    (``heldout_choice``): dexjax.stats.study_summary's reduction and rates on those rows, with
+    every (head, seed)'s chosen epoch. The rows keep their own epoch's steps and samples; the
+    chosen epoch replaces ``epoch`` so that the heads pair."""
+    choice = heldout_choice(diagnostics)
+    chosen = [{**r, S.EPOCH: 0, S.STEPS: 0, S.SAMPLES: 0} for r in rows
+              if choice.get((r[S.HEAD], r[S.TRAIN_SEED])) == r[S.EPOCH]]
+    summary = study_summary(chosen)
+    return {"epochs": {f"{h}/seed{s}": e for (h, s), e in sorted(choice.items())},
+            "reduction": {n: v["0"] for n, v in summary["reduction"].items()},
+            "rates": {h: {n: v["0"] for n, v in by_noise.items()}
+                      for h, by_noise in summary["rates"].items()}}
+
+
+def check_heads_alike(folders: dict[str, Path]) -> None:
+    """ValueError naming the first difference when the recorded training settings of the study
+    policies in ``folders`` ({head: folder}) differ in anything but the head (and the seed):
+    both heads get the same budget, data, recipe, checkpoint rule and evaluation."""
+    recorded = {h: recorded_config(f) for h, f in folders.items()}
+    base = None
+    for head, cfg in recorded.items():
+        if cfg is None:
+            raise ValueError(f"{folders[head]}: no config.json (the policy was never trained)")
+        cfg = json.loads(json.dumps(cfg))
+        cfg["policy"].pop("head"), cfg.pop("seed")
+        if base is None:
+            base = (head, cfg)
+        elif cfg != base[1]:
+            diff = config_differences(base[1], cfg)
+            raise ValueError(f"the {base[0]} and {head} policies of this study were trained with "
+                             f"other settings: {diff[0]}; expected the same but for the head")
 
 
 def split_rows(rows: Sequence[dict], key: str) -> dict[Any, list[dict]]:

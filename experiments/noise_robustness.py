@@ -30,6 +30,7 @@ from dexjax.presets import HEADS, SCALES, QuickstartConfig, apply_method, quicks
 from dexjax.results import ResultsDir, savefig
 from dexjax.study import (
     check_base_flags,
+    check_heads_alike,
     check_methods,
     check_study_folder,
     method_folder,
@@ -112,11 +113,15 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
     agg = aggregate(rows, by=(S.METHOD, S.EPOCH_UNIT, S.HEAD, S.EPOCH, S.NOISE))
     rd.write_table(S.EPISODES_TABLE.name, rows)
     rd.write_table(S.AGGREGATE_TABLE.name, agg)
-    if cfg.diagnostics:
-        rd.write_table(S.DIAGNOSTICS_TABLE.name, read_diagnostics(
-            method_folder(out, m) / f"policy_{h}_seed{s}" for m in methods for h in HEADS
-            for s in cfg.seeds))
-    summary = summarise_methods(rows, methods, pipelines)
+    diagnostics = []
+    for m in methods:  # one seed's folders per head: the seeds' configs differ only in the seed
+        check_heads_alike({h: method_folder(out, m) / f"policy_{h}_seed{cfg.seeds[0]}"
+                           for h in HEADS})
+        diagnostics += read_diagnostics(method_folder(out, m) / f"policy_{h}_seed{s}"
+                                        for h in HEADS for s in cfg.seeds)
+    if diagnostics:
+        rd.write_table(S.DIAGNOSTICS_TABLE.name, diagnostics)
+    summary = summarise_methods(rows, methods, pipelines, diagnostics)
     rd.write_summary(summary)
     for method, mine in split_rows(agg, S.METHOD).items():
         ax = study_curves(mine, f"noise robustness, method {method}", len(cfg.seeds))

@@ -17,6 +17,8 @@ from conftest import REPO
 
 from dexjax import schema as S
 from dexjax.presets import PAPER_SETTINGS, apply_method, quickstart_config
+from dexjax.results import ResultsDir
+from dexjax.study import check_heads_alike, policy_train_config
 
 
 def _load(name):
@@ -63,8 +65,12 @@ def fake_study(monkeypatch, tmp_path):
                                  "env_cfg": None})()
 
     def train(base, prep, head, seeds, epochs, eval_every, noise_levels, outs, demos=None,
-              log=print, **columns):
+              log=print, diagnostics=False, **columns):
         calls.append((base, head, columns))
+        for seed, out in zip(seeds, outs):  # the record training leaves
+            ResultsDir(out).write_config(policy_train_config(
+                base, head, seed, epochs=epochs, eval_every=eval_every,
+                checkpoint_every=eval_every), study="policy")
         rows = fake_rows(head, seeds, epochs, eval_every, noise_levels, columns[S.METHOD])
         return [{**r, **columns} for r in rows]
 
@@ -115,6 +121,8 @@ def test_demos_study_summary_per_number_of_demos(fake_study, tmp_path):
     (["--base.seeds", "3"], ["--base.seeds", "--seeds"]),
     (["--methods", "paper", "--base.policy-train.lr", "0.001"],
      ["--base.policy-train.lr", "--method paper", "1e-05"]),
+    (["--methods", "default", "paper", "--base.policy-train.ema-decay", "0.99"],
+     ["--base.policy-train.ema-decay", "--method paper", "0.0"]),
     (["--methods", "default", "default"], ["distinct"]),
     (["--methods", "papr"], ["'papr'", "default", "paper"]),
 ])
@@ -154,3 +162,18 @@ def test_the_paper_method_sets_what_it_records():
     assert cfg.policy_train.policy.object_dim == 7 and cfg.vae.chunk_frame == "absolute"
     with pytest.raises(ValueError, match="'act'.*expected one of"):
         apply_method(quickstart_config("tiny"), "act")
+
+
+def test_heads_trained_otherwise_are_refused(tmp_path):
+    """Both heads of a study get the same budget, data, recipe, checkpoint rule and evaluation:
+    the recorded settings of the two heads' policies may differ only in the head."""
+    base = quickstart_config("tiny")
+    folders = {h: tmp_path / h for h in ("latent", "direct")}
+    for head, folder in folders.items():
+        ResultsDir(folder).write_config(policy_train_config(base, head, 0, epochs=10),
+                                        study="policy")
+    check_heads_alike(folders)  # the same function made both: alike
+    ResultsDir(folders["direct"]).write_config(
+        policy_train_config(base, "direct", 0, epochs=10, lr=3e-4), study="policy")
+    with pytest.raises(ValueError, match="latent and direct policies .* lr: "):
+        check_heads_alike(folders)
