@@ -9,7 +9,8 @@
 # paper's epochs, seeds and episodes on a smaller prepared pipeline: SCALE=default with
 # NOISE_ARGS="--epochs 1200 --eval-every 100 --seeds 0 1 2 --base.eval.episodes 256
 # --base.eval.backend mjx"). A RESULTS_DIR/pipeline prepared elsewhere (its VAE finished and its
-# vae_cover.json written) is used as it is, without its prior's frames.
+# vae_cover.json written; one folder per method word, RESULTS_DIR/pipeline/<method>) is used as it
+# is, without its prior's frames.
 #
 # Each call resumes whatever RESULTS_DIR holds: the prepared pipeline (prior -> VAE -> demos ->
 # cover), then WORKERS processes share the GPU, each training its shard of the policies
@@ -37,7 +38,7 @@ timeout "$(left)" python3 experiments/noise_robustness.py "${common[@]}" --out "
   ${NOISE_ARGS:-} --prepare-only >> "$res/logs/prepare.log" 2>&1
 echo "prepare rc=$? $(date -u +%T)"; tail -5 "$res/logs/prepare.log"
 
-if [ -f "$res/pipeline/vae_cover.json" ]; then
+if ls "$res"/pipeline/*/vae_cover.json >/dev/null 2>&1; then  # one pipeline per method
   echo "== $workers workers $(date -u +%T)"
   # noise robustness has one job per head (a head's seeds train together, vmapped): 2 workers
   half=${NOISE_WORKERS:-$(( workers > 2 ? 2 : 1 ))}
@@ -61,13 +62,14 @@ if [ -f "$res/pipeline/vae_cover.json" ]; then
     echo "rc=$?"; grep -v "^epoch" "$res/logs/aggregate_$study.log" | tail -30
   done
 fi
-for f in "$res"/noise/policy_*/episodes.jsonl "$res"/num_demos/policy_*/episodes.jsonl; do
+for f in "$res"/noise/*/policy_*/episodes.jsonl "$res"/num_demos/*/policy_*/episodes.jsonl; do
   [ -f "$f" ] && echo "$f $(wc -l < "$f") rows"
 done
 
 if [ -n "$pack" ]; then
-  ckpts=$res/pipeline/vae/checkpoints
-  [ -d "$ckpts" ] && ls -d "$ckpts"/*/ 2>/dev/null | sort -V | head -n -1 | xargs -r rm -rf
+  for ckpts in "$res"/pipeline/*/vae/checkpoints; do
+    [ -d "$ckpts" ] && ls -d "$ckpts"/*/ 2>/dev/null | sort -V | head -n -1 | xargs -r rm -rf
+  done
   tar cf - --exclude=prior.npz --exclude='policy_*/checkpoints' -C "$(dirname "$res")" \
     "$(basename "$res")" | split -b 15M - "$pack."
   ls -la "$pack".*
