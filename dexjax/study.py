@@ -177,15 +177,15 @@ def heldout_choice(diagnostics: Sequence[dict]) -> dict[tuple, int]:
 def selected_by_heldout_loss(rows: Sequence[dict], diagnostics: Sequence[dict]) -> dict:
     """The study as if each policy were the checkpoint of its lowest held-out loss
     (``heldout_choice``): dexjax.stats.study_summary's reduction and rates on those rows, with
-    every (head, seed)'s chosen epoch. The rows keep their own epoch's steps and samples; the
-    chosen epoch replaces ``epoch`` so that the heads pair."""
+    every (head, seed)'s chosen epoch. The chosen rows are relabelled as one evaluation (epoch,
+    steps and samples 1) so that the heads pair across their different epochs."""
     choice = heldout_choice(diagnostics)
-    chosen = [{**r, S.EPOCH: 0, S.STEPS: 0, S.SAMPLES: 0} for r in rows
+    chosen = [{**r, S.EPOCH: 1, S.STEPS: 1, S.SAMPLES: 1} for r in rows
               if choice.get((r[S.HEAD], r[S.TRAIN_SEED])) == r[S.EPOCH]]
     summary = study_summary(chosen)
     return {"epochs": {f"{h}/seed{s}": e for (h, s), e in sorted(choice.items())},
-            "reduction": {n: v["0"] for n, v in summary["reduction"].items()},
-            "rates": {h: {n: v["0"] for n, v in by_noise.items()}
+            "reduction": {n: v["1"] for n, v in summary["reduction"].items()},
+            "rates": {h: {n: v["1"] for n, v in by_noise.items()}
                       for h, by_noise in summary["rates"].items()}}
 
 
