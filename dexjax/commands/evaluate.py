@@ -1,6 +1,6 @@
 """`dexjax evaluate`: closed-loop episodes of a trained policy (Algorithm 1) on MJX or C MuJoCo.
 
-    dexjax evaluate --policy results/quickstart/policy_latent --episodes 256 --noise 1.0 \\
+    dexjax evaluate --policy results/quickstart/policy_latent/seed0 --episodes 256 --noise 1.0 \\
         --backend mjx --out DIR
 
 runs the task the policy was trained for (the task.json saved beside its config.json: the demos'
