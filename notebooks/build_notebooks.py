@@ -26,14 +26,18 @@ PAPER = (
 )
 
 def setup(std: str = "", np_: bool = False, display: str = "display",
-          analysis: str = "load_results, plots, results_folder") -> str:
-    """The first code cell: imports, then the results folder opened."""
+          analysis: str = "load_results, plots, results_folder",
+          default: str = "results/quickstart") -> str:
+    """The first code cell: imports, then the results folder opened (``default`` where
+    $DEXJAX_RESULTS is unset)."""
     lines = [std + "\n"] if std else []
     lines += ["import matplotlib.pyplot as plt"] + (["import numpy as np"] if np_ else [])
     lines += [f"from IPython.display import {display}", "",
               "from dexjax import schema as S",
               f"from dexjax.analysis import {analysis}", "",
-              "res = load_results(results_folder())  # $DEXJAX_RESULTS, default results/quickstart",
+              "res = load_results(results_folder())  # $DEXJAX_RESULTS, default results/quickstart"
+              if default == "results/quickstart" else
+              f'res = load_results(results_folder(default="{default}"))  # or $DEXJAX_RESULTS',
               "print(res.roots)", 'print("runs:", res.names)']
     return "\n".join(lines)
 
@@ -351,11 +355,96 @@ if reason is not None:
     print(f"rendering skipped for the videos: {reason}")"""),
 ]
 
+NB05 = [
+    md("""# 05 The paper's comparison: noise robustness over training epochs
+
+The latent policy (predicts z, decoded by the frozen VAE decoder) against the direct baseline
+(predicts the action chunk), trained on the same demos and evaluated closed loop every few epochs
+with and without observation noise (1.0 = the paper's sigmas), once per method word (`default`:
+dexjax's pipeline; `paper`: every setting the paper states). Everything drawn here is what the
+study wrote (`experiments/noise_robustness.py`: tables/aggregate.csv, tables/diagnostics.csv,
+summary.json, dexjax.stats): final distances in cm with seed-level 95% bootstrap intervals
+(two-level: training seeds, then episodes), rates with Wilson intervals (a NaN episode a
+failure), nothing recomputed.
+
+Results folder: `$DEXJAX_RESULTS` (default `results/noise_robustness`), any noise-robustness study
+folder. Small (CPU, minutes): `python experiments/noise_robustness.py --scale tiny --methods
+default paper --out results/noise_robustness`. Paper scale (one GPU): `python
+experiments/noise_robustness.py --scale paper --methods default paper --out results/noise_paper`,
+then `DEXJAX_RESULTS=results/noise_paper jupyter lab notebooks/`."""),
+    code(setup(analysis="load_results, plots, results_folder, study_view",
+               default="results/noise_robustness")),
+    code("""\
+studies = [m for run in study_view.study_runs(res) for m in study_view.method_results(run)]
+if not studies:
+    print("no noise-robustness study here (a folder whose config.json says study "
+          "noise_robustness, with a summary.json): run `python experiments/noise_robustness.py "
+          "--scale tiny --methods default paper --out results/noise_robustness`")
+for m in studies:
+    settings = m.run.config["method_settings"][m.method] or "dexjax's defaults"
+    print(f"{m.title}: {m.seeds} training seeds, epoch unit {m.unit!r}, "
+          f"{m.summary['ci']}; settings {settings}")
+    print(f"  its VAE, held out: {m.summary['vae']['held_out']}")
+    print(f"  NaN episodes: {m.summary['nan_episodes']}")"""),
+    md("## Final distance over training epochs\nPer head and noise level (aggregate.csv)."),
+    code("""\
+for m in studies:
+    plots.study_curves(m.aggregate, f"final distance, {m.title}", m.seeds)
+    plt.show()"""),
+    md("""## The reduction and the noise-induced increase
+Left: the paper's headline number, 1 - latent / direct of the mean final distance, paired on the
+same (seed, episode), at each noise level; above zero the latent policy is closer. Right: each
+head's increase of the final distance from noise (noisy minus clean, paired per episode) and
+their difference (latent_minus_direct; below zero the latent policy suffers less from noise)."""),
+    code("""\
+for m in studies:
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4))
+    study_view.reduction_curves(m.summary, m.unit, m.title, ax=axes[0])
+    if m.summary["noise_increase"]:
+        study_view.noise_increase_curves(m.summary, m.unit, m.title, ax=axes[1])
+    else:
+        axes[1].set_visible(False)
+        print(f"{m.title}: one noise level, no noise-induced increase")
+    fig.tight_layout()
+    plt.show()"""),
+    md("## Success rate\nPer head and noise level, 95% Wilson bands (aggregate.csv)."),
+    code("""\
+for m in studies:
+    study_view.success_curves(m.aggregate, m.seeds, m.title)
+    plt.show()"""),
+    md("""## What tracks the swing: policy diagnostics
+Per epoch and head, on the held-out demos (tables/diagnostics.csv,
+dexjax.train.policy_diagnostics): the behaviour-cloning wrist error, the executed wrist's move
+under a small relative perturbation of the policy's parameters, and (latent head) the predicted
+z's distance from the encoder's posterior in posterior stds; the success rate beside them."""),
+    code("""\
+for m in studies:
+    if m.diagnostics is None:
+        print(f"{m.title}: no tables/diagnostics.csv rows (a study run with --diagnostics "
+              "false): diagnostics figure skipped")
+        continue
+    study_view.diagnostics_figure(m.diagnostics, m.aggregate, m.seeds, title=m.title)
+    plt.show()"""),
+    md("""## Epochs to accuracy and stability
+Epochs to accuracy: per head the first evaluated epoch whose seed-mean final distance is within
+10% of the best any head reaches (NaN: never), with its optimiser steps and training windows
+seen. Stability: final_dist_jump (m) and success_jump (fraction), the mean |change| of a seed's
+mean between consecutive evaluations; worst_after_best, the largest seed-mean final distance
+after the best epoch over the best (1 = it never got worse)."""),
+    code("""\
+for run in study_view.study_runs(res):
+    summaries = {m.method: m.summary for m in studies if m.run is run}
+    print(f"study {run.path}")
+    display(study_view.accuracy_table(summaries))
+    display(study_view.stability_table(summaries))"""),
+]
+
 NOTEBOOKS = {
     "01_retargeting.ipynb": NB01,
     "02_vae_sweep_and_latent.ipynb": NB02,
     "03_noise_robustness_and_demos.ipynb": NB03,
     "04_rollout_viewer.ipynb": NB04,
+    "05_paper_comparison.ipynb": NB05,
 }
 
 

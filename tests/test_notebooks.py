@@ -3,7 +3,9 @@
 The results folder comes from the real pipeline: `dexjax quickstart --scale tiny --out <tmp>`
 (once per session). ``DEXJAX_NOTEBOOK_RESULTS=<folder>`` reuses a folder made earlier instead
 (``.ci/run`` passes the one its own tiny quickstart made); a quickstart's folder is held to the
-same checks as one made here. Each test prints which source it used.
+same checks as one made here. Each test prints which source it used. The paper comparison (05)
+reads a noise-robustness study folder instead: a synthetic one (tests/study_fakes.py), made in
+seconds.
 """
 
 from __future__ import annotations
@@ -23,7 +25,10 @@ nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("matplotlib")
 pytest.importorskip("ipykernel")
 
-NOTEBOOKS = sorted((REPO / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+ALL_NOTEBOOKS = sorted((REPO / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+STUDY_NOTEBOOK = REPO / "notebooks" / "05_paper_comparison.ipynb"
+"""Reads a noise-robustness study folder (test_paper_notebook_runs), not a quickstart's."""
+NOTEBOOKS = [p for p in ALL_NOTEBOOKS if p != STUDY_NOTEBOOK]
 CELL_TIMEOUT_S = 240
 
 
@@ -64,25 +69,23 @@ def test_notebooks_are_built_from_the_script():
 
 
 def test_every_notebook_has_a_results_env_and_paper_command():
-    assert len(NOTEBOOKS) == 4, NOTEBOOKS
-    for path in NOTEBOOKS:
+    assert len(ALL_NOTEBOOKS) == 5 and STUDY_NOTEBOOK in ALL_NOTEBOOKS, ALL_NOTEBOOKS
+    for path in ALL_NOTEBOOKS:
         nb = nbformat.read(path, as_version=4)
         first = nb.cells[0].source
         assert "DEXJAX_RESULTS" in first and "--scale paper" in first, path.name
         assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), path.name
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs(path, small_results, monkeypatch):
-    out, source = small_results
-    print(f"results from: {source}")
-    monkeypatch.setenv("DEXJAX_RESULTS", str(out))
+def execute(path: Path, results: Path, source: str, monkeypatch, gl: str | None = None):
+    """The notebook at ``path`` executed with $DEXJAX_RESULTS = ``results`` (a failing cell fails
+    the test, naming ``source``); returns its outputs."""
+    monkeypatch.setenv("DEXJAX_RESULTS", str(results))
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend keeps figures
     # the kernels compile with the suite's JAX settings and share its persistent compile cache
     monkeypatch.setenv("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(Path.home() / ".cache" / "dexjax-jax"))
     monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1.0")
-    gl = _working_gl() if "rollout" in path.name else None
     if gl:
         monkeypatch.setenv("MUJOCO_GL", gl)
     nb = nbformat.read(path, as_version=4)
@@ -96,8 +99,20 @@ def test_notebook_runs(path, small_results, monkeypatch):
     if keep:
         Path(keep).mkdir(parents=True, exist_ok=True)
         nbformat.write(nb, Path(keep) / path.name)
-    outputs = [o for cell in nb.cells for o in cell.get("outputs", [])]
-    figures = sum("image/png" in o.get("data", {}) for o in outputs)
+    return [o for cell in nb.cells for o in cell.get("outputs", [])]
+
+
+def _figures(outputs) -> int:
+    return sum("image/png" in o.get("data", {}) for o in outputs)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_runs(path, small_results, monkeypatch):
+    out, source = small_results
+    print(f"results from: {source}")
+    gl = _working_gl() if "rollout" in path.name else None
+    outputs = execute(path, out, source, monkeypatch, gl)
+    figures = _figures(outputs)
     assert figures >= 1, f"{path.name} drew no figure"
     skipped = [o["text"].strip() for o in outputs
                if o.get("name") == "stdout" and "skipped" in o.get("text", "")]
@@ -172,3 +187,29 @@ def test_resume_refuses_a_stage_whose_input_changed(small_results, tmp_path):
         fh.write("\n")  # same JSON, other bytes
     with pytest.raises(ValueError, match=r"stage cover: its input demos/index.json changed"):
         prepare(cfg, copy, log=lambda _: None, inputs=stage_inputs(copy))
+
+
+@pytest.fixture
+def tiny_study(monkeypatch, tmp_path) -> Path:
+    """A noise-robustness study folder of two methods in seconds: the experiment's main with its
+    pipeline and training replaced by synthetic rows (tests/study_fakes.py), diagnostics on."""
+    from study_fakes import noise_robustness, patch_study
+
+    patch_study(monkeypatch)
+    out = tmp_path / "study"
+    noise_robustness.main(["--scale", "tiny", "--methods", "default", "paper", "--out", str(out)])
+    return out
+
+
+def test_paper_notebook_runs(tiny_study, monkeypatch):
+    """05 on a study folder: per method its four figures (final distance; reduction and noise
+    increase; success rate; diagnostics) and the tables of both methods; nothing skipped."""
+    outputs = execute(STUDY_NOTEBOOK, tiny_study, "a synthetic tiny study", monkeypatch)
+    assert _figures(outputs) == 2 * 4
+    text = "".join(o.get("text", "") for o in outputs if o.get("name") == "stdout")
+    assert "skipped" not in text and "no noise-robustness study" not in text, text
+    assert all(f"method {m}:" in text for m in ("default", "paper")), text
+    tables = [o["data"]["text/plain"] for o in outputs
+              if "text/plain" in o.get("data", {}) and "image/png" not in o["data"]]
+    assert any("latent / direct epochs" in t for t in tables)
+    assert any("worst_after_best" in t for t in tables)

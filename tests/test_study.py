@@ -7,71 +7,19 @@ dexjax.stats', tested in test_stats.py); the real tiny study is what the README'
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 
-import numpy as np
 import pytest
-from conftest import REPO
+from study_fakes import noise_robustness, num_demos, patch_study
 
 from dexjax import schema as S
 from dexjax.presets import PAPER_SETTINGS, apply_method, quickstart_config
 
 
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / "experiments" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-noise_robustness = _load("noise_robustness")
-num_demos = _load("num_demos")
-
-
-def fake_rows(head, seeds, epochs, eval_every, noise_levels, method, k=4):
-    """Episode rows as train_and_evaluate returns them: latent 20% closer than direct."""
-    rng = np.random.default_rng(len(head))
-    rows = []
-    for seed in seeds:
-        for epoch in range(eval_every, epochs + 1, eval_every):
-            for noise in noise_levels:
-                for ep in range(k):
-                    d = (0.05 if head == "latent" else 0.0625) * (1 + 0.1 * rng.standard_normal())
-                    rows.append({S.CONFIG: f"noise{noise:g}", S.SEED: seed, S.EPISODE: ep,
-                                 S.FINAL_DIST: d, S.SUCCESS: d < 0.055, S.LIFTED: True,
-                                 S.NAN: False, S.NOISE: noise, S.HEAD: head, S.EPOCH: epoch,
-                                 S.TRAIN_SEED: seed, S.METHOD: method, S.EPOCH_UNIT: "act",
-                                 S.STEPS: epoch * 2, S.SAMPLES: epoch * 15})
-    return rows
-
-
 @pytest.fixture
-def fake_study(monkeypatch, tmp_path):
+def fake_study(monkeypatch):
     """Both experiments with prepare and train_and_evaluate replaced; returns the calls made."""
-    calls = []
-
-    def prepare(cfg, out, *a, **k):
-        (out / "vae").mkdir(parents=True, exist_ok=True)
-        (out / "vae" / "summary.json").write_text(json.dumps(
-            {S.STEP: 10, S.VAL_RECON: 0.1, S.VAL_JOINT_RAD: 0.02, S.VAL_WRIST_DIST_MM: 3.0,
-             S.VAL_ROT_DEG: 1.0}))
-        (out / "vae_cover.json").write_text(json.dumps({"replay": {"lifted": 1.0}}))
-        return type("Prep", (), {"demos": list(range(6)), "vae_dir": out / "vae",
-                                 "env_cfg": None})()
-
-    def train(base, prep, head, seeds, epochs, eval_every, noise_levels, outs, demos=None,
-              log=print, **columns):
-        calls.append((base, head, columns))
-        rows = fake_rows(head, seeds, epochs, eval_every, noise_levels, columns[S.METHOD])
-        return [{**r, **columns} for r in rows]
-
-    for mod in (noise_robustness, num_demos):
-        monkeypatch.setattr(mod, "prepare", prepare)
-        monkeypatch.setattr(mod, "train_and_evaluate", train)
-    return calls
+    return patch_study(monkeypatch)
 
 
 def test_noise_study_summary_has_every_key_for_both_methods(fake_study, tmp_path):

@@ -8,8 +8,9 @@ configs, summarise with bootstrap confidence intervals, and draw the studies' fi
     aggregate(episodes, (S.HEAD, S.NOISE), S.FINAL_DIST)
 
 Every table and column is named in ``dexjax.schema`` (with its unit). Plotting lives in
-``dexjax.analysis.plots`` (matplotlib); the VAE latent helpers in ``dexjax.analysis.latent``.
-Neither is imported here.
+``dexjax.analysis.plots`` (matplotlib), a noise-robustness study's figures and tables in
+``dexjax.analysis.study_view``; the VAE latent helpers in ``dexjax.analysis.latent``. None is
+imported here.
 """
 
 from dexjax.analysis.results import (

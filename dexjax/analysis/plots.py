@@ -9,7 +9,9 @@ quickstart's final distance per head and noise), ``error_curves`` and its two pr
 ``error_vs_epochs`` / ``error_vs_num_demos`` (mean with bootstrap CI bands, one line per policy
 and noise level), ``training_curves``, ``latent_pca_path``, ``chained_reconstruction``,
 ``frame_strip`` (rendered rollout frames, success and failure side by side). The retargeting
-overlay (human vs robot keypoints) is in ``dexjax.analysis.retarget_view``.
+overlay (human vs robot keypoints) is in ``dexjax.analysis.retarget_view``; a noise-robustness
+study's reduction, noise-induced increase, success and diagnostics curves in
+``dexjax.analysis.study_view``.
 """
 
 from __future__ import annotations
@@ -195,6 +197,16 @@ def error_vs_num_demos(rows: Rows, value: str = S.FINAL_DIST,
     return error_curves(rows, S.NUM_DEMOS, value, group, **kwargs)
 
 
+EPOCH_UNIT_WORDS = {"act": "ACT: one window per demo", "windows": "every window of every demo"}
+"""What one epoch of each epoch unit (dexjax.schema.EPOCH_UNIT) is, in an axis label."""
+
+
+def epoch_axis_label(unit: str) -> str:
+    """The x label of a curve over epochs of ``unit``, e.g. "epochs (ACT: one window per demo)"
+    for "act" (an unknown unit is named as it is)."""
+    return f"epochs ({EPOCH_UNIT_WORDS.get(unit, unit)})"
+
+
 def study_curves(rows: Rows, title: str, seeds: int, x: str = S.EPOCH, ax: Any = None) -> Any:
     """A study's figure: the final distance to the goal (cm) against ``x`` (epochs, labelled
     with the rows' epoch unit; or num_demos), one line per head and noise level, the band its
@@ -210,9 +222,7 @@ def study_curves(rows: Rows, title: str, seeds: int, x: str = S.EPOCH, ax: Any =
                       band=(S.FINAL_DIST_LO, S.FINAL_DIST_HI))
     ax.set_ylabel("final distance to goal (cm)")
     if x == S.EPOCH and S.EPOCH_UNIT in frame:
-        units = {"act": "ACT: one window per demo", "windows": "every window of every demo"}
-        unit = str(frame[S.EPOCH_UNIT].iloc[0])
-        ax.set_xlabel(f"epochs ({units.get(unit, unit)})")
+        ax.set_xlabel(epoch_axis_label(str(frame[S.EPOCH_UNIT].iloc[0])))
     episodes = int(frame[S.EPISODES].iloc[0])
     ax.set_title(f"{title}\nmean over {seeds} training seeds x {episodes // seeds} episodes; "
                  "band: seed-level 95% interval", fontsize=9)
