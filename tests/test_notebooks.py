@@ -149,10 +149,9 @@ def test_quickstart_summary_records_each_stages_inputs(small_results):
     for head in ("latent", "direct"):
         assert inputs[f"policy_{head}"] == {
             vae_ckpt.relative_to(out).as_posix(): content_hash(vae_ckpt), **demos}
-        ckpt = latest_checkpoint(out / f"policy_{head}")
-        for noise in ("0", "1"):
-            assert inputs[f"eval_{head}_noise{noise}"] == {
-                ckpt.relative_to(out).as_posix(): content_hash(ckpt)}
+        for seed in (0, 1, 2):  # each training seed's policy, evaluated inside the stage
+            latest_checkpoint(out / f"policy_{head}" / f"seed{seed}")
+    assert not [k for k in inputs if k.startswith("eval_")]
 
 
 def test_check_unchanged_names_the_changed_input():
