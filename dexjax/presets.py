@@ -163,8 +163,11 @@ class ScalePreset:
 PRESETS: dict[str, ScalePreset] = {
     "tiny": ScalePreset(prior_sequences=24, vae_steps=300, vae_hidden=64, vae_batch=256, demos=6,
                         epochs=20, batch=64, episodes=8, width=64, backend="c"),
+    # three training seeds per head within 15 minutes of a 2-core CPU: 20 epochs (one seed
+    # took 60) and 12 episodes per seed and noise level (36 per condition; one seed had 32);
+    # docs/results.md, "The quickstart"
     "default": ScalePreset(prior_sequences=200, vae_steps=3000, vae_hidden=64, vae_batch=256,
-                           demos=20, epochs=60, batch=128, episodes=32, width=128, backend="c"),
+                           demos=20, epochs=20, batch=128, episodes=12, width=128, backend="c"),
     "paper": ScalePreset(prior_sequences=20000, vae_steps=30000, vae_hidden=256, vae_batch=2048,
                          demos=20, epochs=1200, batch=256, episodes=256, width=256,
                          backend="mjx"),

@@ -302,6 +302,19 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
     return rows + [r for log_ in hook.logs for r in log_.rows]
 
 
+def evaluated_so_far(folders: Sequence[Path]) -> list[dict]:
+    """The episode rows (episodes.jsonl) of the study policy folders ``folders``, at the epochs
+    that every one of them has evaluated (a study cut short: ``--aggregate-only``);
+    ValueError naming a folder that has none."""
+    rows = {Path(f): read_rows(Path(f) / "episodes.jsonl") for f in folders}
+    empty = [str(f) for f, r in rows.items() if not r]
+    if empty:
+        raise ValueError(f"{empty[0]}: no evaluated epoch yet (episodes.jsonl); nothing to "
+                         "aggregate")
+    common = set.intersection(*({r[S.EPOCH] for r in rs} for rs in rows.values()))
+    return [r for rs in rows.values() for r in rs if r[S.EPOCH] in common]
+
+
 def read_diagnostics(folders) -> list[dict]:
     """Every diagnostics row (``Diagnosed``) of the study policy folders ``folders``."""
     return [r for f in folders for r in read_rows(Path(f) / DIAGNOSTICS_FILE)]

@@ -41,7 +41,7 @@ def candidate_table(root: Path) -> str:
     lines = [("| candidate | method | head | noisy final distance (cm) per evaluated epoch | "
               "stability: mean jump of final distance (cm) / success (points) | reduction at "
               "the last epoch, noisy [95%] |"), "|---|---|---|---|---|---|"]
-    for name in CANDIDATES:
+    for name in (*CANDIDATES, "paper"):  # "paper": the paper's method word, no candidate
         path = root / name / "summary.json"
         if not path.exists():
             continue

@@ -34,6 +34,7 @@ from dexjax.study import (
     check_methods,
     check_study_folder,
     method_folder,
+    evaluated_so_far,
     method_pipeline,
     read_diagnostics,
     shard_jobs,
@@ -81,21 +82,26 @@ def paper_config() -> NoiseRobustnessConfig:
 
 
 def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
-        shard: str = "") -> dict | None:
+        shard: str = "", aggregate_only: bool = False) -> dict | None:
     """The study into ``out``; ``pipeline``: the root of the prepared folders (one per method,
     dexjax.study.method_pipeline; default ``out/pipeline``). With ``shard`` ("I/N") only that
     worker's policies are trained and nothing is aggregated; a later run without it trains
-    whatever is missing (resuming) and writes the tables."""
+    whatever is missing (resuming) and writes the tables. With ``aggregate_only`` nothing is
+    trained: the tables hold the epochs that every policy has evaluated so far (a study cut
+    short), and each method's summary says so (``evaluated_to``)."""
     methods = check_methods(cfg.methods)
     record = study_record(cfg, methods, "noise_robustness")
     check_study_folder(out, record)
     write_study_config(out, record)
     root = pipeline or out / "pipeline"
-    rows, pipelines = [], {}
+    rows, pipelines = [], {m: method_pipeline(root, m) for m in methods}
     jobs = [(m, head) for m in methods for head in HEADS]  # a head's seeds train together
+    if aggregate_only:
+        rows = evaluated_so_far([method_folder(out, m) / f"policy_{h}_seed{s}"
+                                 for m, h in jobs for s in cfg.seeds])
+        jobs = []
     for method, head in shard_jobs(jobs, shard):
         base = apply_method(cfg.base, method)
-        pipelines[method] = method_pipeline(root, method)
         prep = prepare(base, pipelines[method])
         if len(prep.demos) < cfg.num_demos:
             raise ValueError(f"{len(prep.demos)} validated demos; the study needs num_demos = "
@@ -117,11 +123,14 @@ def run(cfg: NoiseRobustnessConfig, out: Path, pipeline: Path | None = None,
     for m in methods:  # one seed's folders per head: the seeds' configs differ only in the seed
         check_heads_alike({h: method_folder(out, m) / f"policy_{h}_seed{cfg.seeds[0]}"
                            for h in HEADS})
-        diagnostics += read_diagnostics(method_folder(out, m) / f"policy_{h}_seed{s}"
-                                        for h in HEADS for s in cfg.seeds)
+        diagnostics += [d for d in read_diagnostics(method_folder(out, m) / f"policy_{h}_seed{s}"
+                                                    for h in HEADS for s in cfg.seeds)
+                        if d[S.EPOCH] <= max(r[S.EPOCH] for r in rows)]
     if diagnostics:
         rd.write_table(S.DIAGNOSTICS_TABLE.name, diagnostics)
     summary = summarise_methods(rows, methods, pipelines, diagnostics)
+    for m in methods if aggregate_only else ():
+        summary[m]["evaluated_to"] = max(r[S.EPOCH] for r in rows)
     rd.write_summary(summary)
     for method, mine in split_rows(agg, S.METHOD).items():
         ax = study_curves(mine, f"noise robustness, method {method}", len(cfg.seeds))
@@ -143,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                    "(default: OUT/pipeline)")
     p.add_argument("--shard", default="",
                    help="I/N: train only this worker's policies, aggregate nothing")
+    p.add_argument("--aggregate-only", action="store_true",
+                   help="train nothing: aggregate the epochs every policy has evaluated so far")
     add_dataclass_args(p, NoiseRobustnessConfig)
     args = p.parse_args(argv)
     base = paper_config() if args.scale == "paper" else NoiseRobustnessConfig(
@@ -162,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                     method_pipeline(pipeline or Path(args.out) / "pipeline", method))
         return 0
     try:
-        run(cfg, Path(args.out), pipeline, args.shard)
+        run(cfg, Path(args.out), pipeline, args.shard, args.aggregate_only)
     except UsageError as e:
         p.error(str(e))
     return 0
