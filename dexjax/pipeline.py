@@ -233,21 +233,22 @@ def keep_rollouts(cfg: QuickstartConfig, prep: Prepared, head: str, out: Path,
 def format_comparison(agg: Sequence[dict], seeds: int) -> str:
     """The quickstart's table: per head and noise level the final distance (cm) with its
     seed-level 95% interval, success and lifted rates (%) with Wilson intervals."""
-    lines = [f"{'head':>7} {'noise':>5}  {'final distance (cm)':>20}  {'success (%)':>14}  "
-             f"{'lifted (%)':>14}  episodes (NaN)"]
-    for r in agg:
-        lines.append(
-            f"{r[S.HEAD]:>7} {r[S.NOISE]:>5g}  "
-            f"{100 * r[S.FINAL_DIST]:>5.1f} [{100 * r[S.FINAL_DIST_LO]:.1f}, "
-            f"{100 * r[S.FINAL_DIST_HI]:.1f}]".ljust(37)
-            + f"  {100 * r[S.SUCCESS_RATE]:>3.0f} [{100 * r[S.SUCCESS_RATE_LO]:.0f}, "
-            f"{100 * r[S.SUCCESS_RATE_HI]:.0f}]".ljust(16)
-            + f"  {100 * r[S.LIFTED_RATE]:>3.0f} [{100 * r[S.LIFTED_RATE_LO]:.0f}, "
-            f"{100 * r[S.LIFTED_RATE_HI]:.0f}]".ljust(16)
-            + f"  {r[S.EPISODES]} ({r[S.NAN_EPISODES]})")
-    return "\n".join(lines + [f"(95% intervals: final distance over {seeds} training seeds, "
-                               "seed-level two-level bootstrap; rates Wilson, a NaN episode "
-                               "counted as a failure)"])
+    def cell(row: dict, col: str, scale: float, digits: int) -> str:
+        lo, hi = S.interval(col)
+        return (f"{scale * row[col]:.{digits}f} [{scale * row[lo]:.{digits}f}, "
+                f"{scale * row[hi]:.{digits}f}]")
+
+    header = ("head", "noise", "final distance (cm)", "success (%)", "lifted (%)",
+              "episodes (NaN)")
+    rows = [(str(r[S.HEAD]), f"{r[S.NOISE]:g}", cell(r, S.FINAL_DIST, 100, 1),
+             cell(r, S.SUCCESS_RATE, 100, 0), cell(r, S.LIFTED_RATE, 100, 0),
+             f"{r[S.EPISODES]} ({r[S.NAN_EPISODES]})") for r in agg]
+    widths = [max(len(c) for c in col) for col in zip(header, *rows)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(line, widths)).rstrip()
+             for line in (header, *rows)]
+    note = (f"(95% intervals: final distance over {seeds} training seeds, seed-level two-level "
+            "bootstrap; rates Wilson, a NaN episode counted as a failure)")
+    return "\n".join([*lines, note])
 
 
 def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:

@@ -121,3 +121,17 @@ def test_heads_trained_otherwise_are_refused(tmp_path):
         policy_train_config(base, "direct", 0, epochs=10, lr=3e-4), study="policy")
     with pytest.raises(ValueError, match="latent and direct policies .* lr: "):
         check_heads_alike(folders)
+
+
+def test_the_quickstart_table_is_in_cm_and_percent_with_its_intervals():
+    from dexjax.pipeline import format_comparison
+
+    row = {S.HEAD: "latent", S.NOISE: 1.0, S.FINAL_DIST: 0.0623, S.FINAL_DIST_LO: 0.05,
+           S.FINAL_DIST_HI: 0.0704, S.SUCCESS_RATE: 0.3056, S.SUCCESS_RATE_LO: 0.18,
+           S.SUCCESS_RATE_HI: 0.47, S.LIFTED_RATE: 0.88, S.LIFTED_RATE_LO: 0.73,
+           S.LIFTED_RATE_HI: 0.95, S.EPISODES: 36, S.NAN_EPISODES: 1}
+    text = format_comparison([row], seeds=3)
+    line = text.splitlines()[1].split()
+    assert line[:2] == ["latent", "1"]
+    assert "6.2 [5.0, 7.0]" in text and "31 [18, 47]" in text and "88 [73, 95]" in text
+    assert "36 (1)" in text and "3 training seeds" in text
