@@ -47,9 +47,9 @@ SUMMARY = {
 
 
 def _band(ax, i):
-    """{x: (low, high)} of the i-th band drawn (its polygon's extreme y at every x)."""
+    """[(x, low, high)] of the i-th band drawn (its polygon's extreme y at every x), x sorted."""
     v = ax.collections[i].get_paths()[0].vertices
-    return {x: (v[v[:, 0] == x, 1].min(), v[v[:, 0] == x, 1].max()) for x in np.unique(v[:, 0])}
+    return [(x, v[v[:, 0] == x, 1].min(), v[v[:, 0] == x, 1].max()) for x in np.unique(v[:, 0])]
 
 
 def _line(ax, label):
@@ -64,7 +64,7 @@ def test_reduction_curves_draw_the_summary_entries(plt):
     np.testing.assert_allclose(clean.get_xdata(), [5, 10])  # epochs in order, not as keyed
     np.testing.assert_allclose(clean.get_ydata(), [0.05, 0.2])
     np.testing.assert_allclose(noisy.get_ydata(), [-0.1, 0.25])
-    assert _band(ax, 1) == pytest.approx({5.0: (-0.3, 0.05), 10.0: (0.1, 0.4)})
+    np.testing.assert_allclose(_band(ax, 1), [(5.0, -0.3, 0.05), (10.0, 0.1, 0.4)])
     assert "2 NaN pairs left out" in noisy.get_label()
     assert any(np.all(np.asarray(ln.get_ydata()) == 0) for ln in ax.lines)  # the zero line
     assert ax.get_xlabel() == "epochs (ACT: one window per demo)"
@@ -80,7 +80,7 @@ def test_noise_increase_curves_in_cm(plt):
     np.testing.assert_allclose(_line(ax, "latent").get_ydata(), [1.0, 2.0])
     np.testing.assert_allclose(_line(ax, "direct").get_ydata(), [3.0, 4.0])
     np.testing.assert_allclose(_line(ax, "latent_minus_direct").get_ydata(), [-2.0, -2.0])
-    assert _band(ax, 2) == pytest.approx({5.0: (-4.0, 0.0), 10.0: (-3.0, -1.0)})
+    np.testing.assert_allclose(_band(ax, 2), [(5.0, -4.0, 0.0), (10.0, -3.0, -1.0)])
     assert ax.get_xlabel() == "epochs (every window of every demo)"
     assert "noise 1 minus at 0 (cm)" in ax.get_ylabel()
     with pytest.raises(ValueError, match="one noise level"):
@@ -97,7 +97,7 @@ def test_success_curves_draw_the_rates_and_wilson_bands(plt):
     ax = study_view.success_curves(pd.DataFrame(rows), seeds=3, title="method default")
     np.testing.assert_allclose(_line(ax, "head=latent").get_ydata(), [0.5, 0.75])
     np.testing.assert_allclose(_line(ax, "head=direct").get_ydata(), [0.25, 0.5])
-    assert _band(ax, 1) == pytest.approx({10.0: (0.15, 0.3), 20.0: (0.4, 0.55)})
+    np.testing.assert_allclose(_band(ax, 1), [(10.0, 0.15, 0.3), (20.0, 0.4, 0.55)])
     assert "3 training seeds x 4 episodes" in ax.get_title() and "Wilson" in ax.get_title()
     assert ax.get_xlabel() == "epochs (ACT: one window per demo)"
 
