@@ -305,3 +305,14 @@ def test_a_resumed_quickstart_keeps_each_stages_own_timing(tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"prior_s": 12.5, "vae_s": 70.0,
                                                        "total_s": 82.5}))
     assert _stage_timings(tmp_path) == {"prior_s": 12.5, "vae_s": 70.0}
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--method", "paper", "--policy-train.lr", "0.001"], ["--policy-train.lr", "--method paper",
+                                                            "1e-05"]),
+    (["--method", "papr"], ["'papr'", "default", "paper"]),
+])
+def test_the_quickstart_refuses_a_method_word_it_cannot_honour(flags, words, tmp_path, capsys):
+    code, _, err = run(["quickstart", *flags, "--out", tmp_path / "q"], capsys)
+    assert code == 2 and len(err) == 1 and all(w in err[0] for w in words), err
+    assert not (tmp_path / "q").exists()
