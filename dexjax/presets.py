@@ -11,11 +11,11 @@ from typing import Any
 from dexjax.configs import get_path, replace_paths
 from dexjax.data.generator import GeneratorConfig
 from dexjax.evaluate.backends import EvalConfig
-from dexjax.models.policy import PolicyConfig
+from dexjax.models.policy import ACT_SIZES, PolicyConfig
 from dexjax.models.vae import VAEConfig
 from dexjax.retarget.prior import PriorBuildConfig
 from dexjax.sim.demos import DemosConfig
-from dexjax.train.policy_config import PolicyTrainConfig
+from dexjax.train.policy_config import ACT_RECIPE, PolicyTrainConfig
 from dexjax.train.vae_config import TrainConfig
 
 HEADS = ("latent", "direct")
@@ -24,7 +24,6 @@ METHODS = ("default", "paper")
 """The method words (``apply_method``): "default" is dexjax's pipeline as configured, "paper"
 sets everything the paper states (``PAPER_SETTINGS``)."""
 
-_ACT = PolicyConfig.paper()
 PAPER_SETTINGS: dict[str, Any] = {
     # the wrist in world coordinates, for the VAE and both heads (the paper's chunks)
     "vae.chunk_frame": "absolute",
@@ -39,12 +38,8 @@ PAPER_SETTINGS: dict[str, Any] = {
     "policy_train.tolerances": None,
     # ACT's sizes (dexjax.models.policy.PolicyConfig.paper) and ACT's recipe, epochs in ACT's
     # unit (one random window per demo); no schedule, no weight average, no noise in training
-    **{f"policy_train.policy.{k}": getattr(_ACT, k)
-       for k in ("d_model", "ff", "heads", "enc_layers", "dec_layers", "dropout")},
-    "policy_train.lr": 1e-5,
-    "policy_train.weight_decay": 1e-4,
-    "policy_train.batch_size": 8,
-    "policy_train.epoch_unit": "act",
+    **{f"policy_train.policy.{k}": v for k, v in ACT_SIZES.items()},
+    **{f"policy_train.{k}": v for k, v in ACT_RECIPE.items()},
     "policy_train.lr_schedule": "constant",
     "policy_train.ema_decay": 0.0,
     "policy_train.obs_noise": 0.0,

@@ -17,6 +17,8 @@ import argparse
 import json
 from pathlib import Path
 
+from dexjax.train.policy_config import ACT_RECIPE
+
 ACT_UNIT = ["--base.policy-train.epoch-unit", "act"]
 CANDIDATES: dict[str, list[str]] = {
     # today's recipe counted in ACT's unit: constant lr 1e-4, batch 64 (one step of 15 windows)
@@ -30,8 +32,8 @@ CANDIDATES: dict[str, list[str]] = {
                    "--base.policy-train.lr-schedule", "cosine",
                    "--base.policy-train.warmup-steps", "50"],
     # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
-    "act_recipe": [*ACT_UNIT, "--base.policy-train.batch-size", "8",
-                   "--base.policy-train.lr", "1e-5"],
+    "act_recipe": [*ACT_UNIT, "--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
+                   "--base.policy-train.lr", str(ACT_RECIPE["lr"])],
 }
 """Candidate name -> the --base flags it adds to the noise-robustness study."""
 

@@ -52,6 +52,11 @@ from dexjax.spaces import (
 HEADS = ("latent", "direct")
 
 
+ACT_SIZES = {"d_model": 512, "ff": 3200, "heads": 8, "enc_layers": 4, "dec_layers": 1,
+             "dropout": 0.1}
+"""ACT's network sizes (FACTS.md 4; ``PolicyConfig.paper``)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class PolicyConfig:
     """The policy network and the chunking of Algorithm 1.
@@ -170,15 +175,7 @@ class PolicyConfig:
         """ACT's sizes (FACTS.md 4: E 512, ff 3200, 8 heads, 4 encoder layers, 1 decoder layer
         (LeRobot's), dropout 0.1); ``changes`` override any field, the others keep their
         defaults."""
-        base = {
-            "d_model": 512,
-            "ff": 3200,
-            "heads": 8,
-            "enc_layers": 4,
-            "dec_layers": 1,
-            "dropout": 0.1,
-        }
-        return cls(**{**base, **changes})
+        return cls(**{**ACT_SIZES, **changes})
 
     @property
     def object_dim(self) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.configs import check_positive_ints
-from dexjax.models.policy import PolicyConfig
+from dexjax.models.policy import ACT_SIZES, PolicyConfig
 from dexjax.spaces import Tolerances
 
 EPOCH_UNITS: tuple[str, ...] = ("windows", "act")
@@ -112,15 +112,17 @@ class PolicyTrainConfig:
                              f"{self.ema_decay!r}")
 
 
+ACT_RECIPE = {"lr": 1e-5, "weight_decay": 1e-4, "batch_size": 8, "epoch_unit": "act"}
+"""ACT's optimisation (FACTS.md 4): AdamW lr, weight decay, batch, and its epoch unit."""
+
+
 def act_recipe(cfg: PolicyTrainConfig) -> PolicyTrainConfig:
     """``cfg`` with ACT's recipe (FACTS.md 4; LeRobot's ACT): AdamW lr 1e-5, weight decay 1e-4,
     batch 8, "act" epochs (one window per demo), and the policy's sizes of
     ``PolicyConfig.paper`` (E 512, 8 heads, 4 encoder and 1 decoder layers, ff 3200, dropout
     0.1; its other fields kept). Everything else (epochs, schedule, EMA, ...) is ``cfg``'s."""
-    sizes = {k: getattr(PolicyConfig.paper(), k)
-             for k in ("d_model", "heads", "enc_layers", "dec_layers", "ff", "dropout")}
-    return dataclasses.replace(cfg, lr=1e-5, weight_decay=1e-4, batch_size=8, epoch_unit="act",
-                               policy=dataclasses.replace(cfg.policy, **sizes))
+    return dataclasses.replace(cfg, **ACT_RECIPE,
+                               policy=dataclasses.replace(cfg.policy, **ACT_SIZES))
 
 
 def batch_rows(cfg: PolicyTrainConfig, num_windows: int, num_demos: int) -> int:
