@@ -217,14 +217,6 @@ def test_aggregate_ci_equals_bootstrap_ci_and_success_rate():
 # ---------------------------------------------------------------- plots (Agg backend)
 
 
-@pytest.fixture()
-def plt():
-    mpl = pytest.importorskip("matplotlib")
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-
-    yield plt
-    plt.close("all")
 
 
 def test_heatmap_grid_values(plt):

@@ -10,14 +10,6 @@ import pytest
 from dexjax import schema as S
 
 
-@pytest.fixture()
-def plt():
-    mpl = pytest.importorskip("matplotlib")
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-
-    yield plt
-    plt.close("all")
 
 
 def entry(mean, lo, hi, left_out=0):
