@@ -43,6 +43,9 @@ PAPER_SETTINGS: dict[str, Any] = {
     "policy_train.lr_schedule": "constant",
     "policy_train.ema_decay": 0.0,
     "policy_train.obs_noise": 0.0,
+    # z learnt through the decoder alone: no latent term, no noise on z (lambda = 0)
+    "policy_train.latent_reg": 0.0,
+    "policy_train.latent_noise": 0.0,
     # Algorithm 1 as written: each chunk executed as planned, no cross-fade
     "eval.blend": "none",
 }

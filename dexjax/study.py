@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -230,20 +231,25 @@ class Diagnosed:
     ``paths[i]`` (.jsonl, read back on construction so a resumed study keeps its rows)."""
 
     def __init__(self, evaluator: StudyEvaluator, vae, train_data, heldout_data,
-                 paths: Sequence[Path], columns: Callable[[int], dict], **extra):
-        self.evaluator, self.vae = evaluator, vae
+                 paths: Sequence[Path], columns: Callable[[int], dict],
+                 log: Callable[[str], None] | None = None, **extra):
+        self.evaluator, self.vae, self.log = evaluator, vae, log
         self.train_data, self.heldout_data = train_data, heldout_data
         self.paths, self.columns, self.extra = list(paths), columns, extra
         self.rows = [read_rows(p) for p in self.paths]
 
     def __call__(self, policy, epoch: int) -> list[dict]:
         out = self.evaluator(policy, epoch)
+        t0 = time.perf_counter()
         for i, seed in enumerate(self.evaluator.seeds):
             row = diagnostics_row(seed_policy(policy, i), self.vae, self.train_data,
                                   self.heldout_data, jax.random.PRNGKey(epoch))
             self.rows[i] = [r for r in self.rows[i] if r[S.EPOCH] != epoch] + [
                 {S.EPOCH: epoch, S.TRAIN_SEED: seed, **self.columns(epoch), **self.extra, **row}]
             write_rows(self.paths[i], self.rows[i])
+        if self.log:
+            self.log(f"epoch {epoch}: diagnostics of {len(self.paths)} seeds in "
+                     f"{time.perf_counter() - t0:.1f} s")
         return out
 
 
@@ -285,7 +291,8 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
     for i in todo:
         save_json(prep.env_cfg, outs[i] / TASK_FILE)
     hook = StudyEvaluator(prep.env_cfg, cfg.eval, noise_levels, [seeds[i] for i in todo],
-                          [outs[i] / "episodes.jsonl" for i in todo], columns=at, **extra)
+                          [outs[i] / "episodes.jsonl" for i in todo], columns=at, log=log,
+                          **extra)
     evaluate = hook
     if diagnostics:  # the data normalised as train_policies normalises it (its Normalizer)
         vae = load_vae(prep.vae_dir)
@@ -294,7 +301,7 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
         heldout = prep.demos[len(demos):] or demos
         evaluate = Diagnosed(hook, vae, make_policy_data(demos, norm),
                              make_policy_data(heldout, norm),
-                             [outs[i] / DIAGNOSTICS_FILE for i in todo], at, **extra)
+                             [outs[i] / DIAGNOSTICS_FILE for i in todo], at, log, **extra)
     fits = train_policies(tcfg, demos, prep.vae_dir, [seeds[i] for i in todo],
                           [outs[i] for i in todo], eval_stacked=evaluate, log=log)
     if any(epochs not in hook.evaluated_epochs(j) for j in range(len(todo))):

@@ -31,6 +31,12 @@ CANDIDATES: dict[str, list[str]] = {
     "ema_cosine": [*ACT_UNIT, "--base.policy-train.ema-decay", "0.99",
                    "--base.policy-train.lr-schedule", "cosine",
                    "--base.policy-train.warmup-steps", "50"],
+    # z pulled to the frozen encoder's posterior of the target chunk: 0.01 x mean_d of its
+    # distance in posterior stds squared (early in training ~10, the BC loss ~0.05-0.09;
+    # docs/data/candidates_h200_2026-12-22/*/tables/diagnostics.csv)
+    "latent_reg": [*ACT_UNIT, "--base.policy-train.latent-reg", "0.01"],
+    # z decoded with one posterior std of noise in training: a flatter minimum in z
+    "latent_noise": [*ACT_UNIT, "--base.policy-train.latent-noise", "1.0"],
     # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
     "act_recipe": [*ACT_UNIT, "--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
                    "--base.policy-train.lr", str(ACT_RECIPE["lr"])],

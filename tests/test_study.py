@@ -67,6 +67,10 @@ def test_demos_study_summary_per_number_of_demos(fake_study, tmp_path):
      ["--base.policy-train.lr", "--method paper", "1e-05"]),
     (["--methods", "default", "paper", "--base.policy-train.ema-decay", "0.99"],
      ["--base.policy-train.ema-decay", "--method paper", "0.0"]),
+    (["--methods", "paper", "--base.policy-train.latent-reg", "0.1"],
+     ["--base.policy-train.latent-reg 0.1", "--method paper", "0.0"]),
+    (["--methods", "default", "paper", "--base.policy-train.latent-noise", "0.5"],
+     ["--base.policy-train.latent-noise 0.5", "--method paper", "0.0"]),
     (["--methods", "default", "default"], ["distinct"]),
     (["--methods", "papr"], ["'papr'", "default", "paper"]),
 ])
@@ -86,7 +90,8 @@ def test_a_study_folder_refuses_other_settings_and_keeps_its_own(fake_study, tmp
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     for flags, word in ((["--methods", "paper"], "methods"),
                         (["--base.policy-train.epoch-unit", "act"], "epoch_unit"),
-                        (["--base.policy-train.ema-decay", "0.9"], "ema_decay")):
+                        (["--base.policy-train.ema-decay", "0.9"], "ema_decay"),
+                        (["--base.policy-train.latent-reg", "0.1"], "latent_reg")):
         with pytest.raises(SystemExit) as e:
             noise_robustness.main(["--scale", "tiny", *flags, "--out", str(out)])
         err = capsys.readouterr().err.strip().splitlines()[-1]

@@ -14,6 +14,7 @@ evaluated with the same seeds, pair episode by episode (same cube start, same no
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -199,19 +200,21 @@ class StudyEvaluator:
         seeds: [S] training seeds, in the order of the params' seed axis.
         rows_paths: [S] one .jsonl path per seed (None: memory only).
         columns: epoch -> columns added to that epoch's rows (e.g. steps, samples, epoch_unit).
+        log: a line per evaluation with its episodes per second (None = quiet).
         extra: constant columns of every row (e.g. {S.HEAD: "latent", S.NUM_DEMOS: 15}).
     """
 
     def __init__(self, env_cfg, eval_cfg: EvalConfig, noise_levels: Sequence[float],
                  seeds: Sequence[int], rows_paths: Sequence[Path | None],
-                 columns: Callable[[int], dict] = lambda epoch: {}, **extra):
+                 columns: Callable[[int], dict] = lambda epoch: {},
+                 log: Callable[[str], None] | None = None, **extra):
         if len(rows_paths) != len(seeds):
             raise ValueError(f"{len(rows_paths)} rows paths for {len(seeds)} seeds; expected one "
                              "each")
         self.env_cfg, self.eval_cfg = env_cfg, eval_cfg
         self.noise_levels = [float(n) for n in noise_levels]
         self.seeds = [int(s) for s in seeds]
-        self.columns, self.extra = columns, extra
+        self.columns, self.extra, self.log = columns, extra, log
         self.logs = [EpochRows(p) for p in rows_paths]
         self._envs: dict = {}
         self._plan: Callable | None = None
@@ -227,9 +230,14 @@ class StudyEvaluator:
     def __call__(self, policy, epoch: int) -> list[dict]:
         if self.eval_cfg.backend == "c":
             self._plan = self._plan or params_plan_fn(policy)
+        t0 = time.perf_counter()
         per_seed = evaluate_study(policy, self.seeds, self.env_cfg, self.eval_cfg,
                                   self.noise_levels, envs=self._envs, plan_fn=self._plan,
                                   **{S.EPOCH: epoch, **self.columns(epoch), **self.extra})
+        if self.log:
+            n, dt = sum(len(rows) for rows in per_seed), time.perf_counter() - t0
+            self.log(f"epoch {epoch}: evaluated {n} episodes ({self.eval_cfg.backend}) in "
+                     f"{dt:.1f} s, {n / dt:.1f} episodes/s")
         out = []
         for log, rows in zip(self.logs, per_seed):
             summary = {}

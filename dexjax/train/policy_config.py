@@ -63,6 +63,11 @@ class PolicyTrainConfig:
             correction); 0 = off. When on, the EMA params are the policy that is evaluated,
             snapshotted, returned and loaded (``load_policy``); the raw params and the optimiser
             state are still checkpointed, so a resumed run is the uninterrupted one.
+        latent_reg: lambda of the latent head's term lambda x mean_d ((z - mu) / sigma)^2, with
+            (mu, sigma) the frozen VAE encoder's posterior of the target chunk
+            (dexjax.train.policy_loss; 0 = the paper; the direct head has no z).
+        latent_noise: s, the latent head decodes z + s x sigma x N(0, 1) in training (sigma the
+            posterior std of the target chunk; 0 = off; not in evaluation).
     """
 
     policy: PolicyConfig = PolicyConfig()
@@ -82,6 +87,8 @@ class PolicyTrainConfig:
     warmup_steps: int = 0
     end_lr_frac: float = 0.1
     ema_decay: float = 0.0
+    latent_reg: float = 0.0
+    latent_noise: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.policy, PolicyConfig):
@@ -97,9 +104,10 @@ class PolicyTrainConfig:
             if getattr(self, name) not in known:
                 raise ValueError(f"PolicyTrainConfig.{name} is {getattr(self, name)!r}; expected "
                                  f"one of {known}")
-        if not (np.isfinite(self.obs_noise) and self.obs_noise >= 0):
-            raise ValueError(f"PolicyTrainConfig.obs_noise must be finite and >= 0, got "
-                             f"{self.obs_noise!r}")
+        for name in ("obs_noise", "latent_reg", "latent_noise"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"PolicyTrainConfig.{name} must be finite and >= 0, got {v!r}")
         for name in ("lr", "weight_decay", "grad_clip"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0) or (name == "lr" and v == 0):

@@ -50,7 +50,7 @@ from dexjax.train.policy_data import (
     make_normalizer,
     make_policy_data,
 )
-from dexjax.train.policy_loss import Decoder, make_decoder, policy_loss
+from dexjax.train.policy_loss import Decoder, Posterior, make_decoder, make_posterior, policy_loss
 from dexjax.train.policy_optim import ema_update, make_optimizer, run_steps
 from dexjax.train.policy_seeds import resume_seeds, stacked_epochs, stacked_rows, unstack
 from dexjax.train.vae_checkpoint import load_vae
@@ -71,12 +71,13 @@ def init_state(cfg: PolicyTrainConfig, key: jax.Array,
 
 
 def make_epoch(
-    cfg: PolicyTrainConfig, decode: Decoder | None
+    cfg: PolicyTrainConfig, decode: Decoder | None, posterior: Posterior | None = None
 ) -> Callable[[TrainState, PolicyData, jax.Array], tuple[TrainState, dict]]:
     """epoch(state, data, key) -> (state, mean metrics): one epoch of ``cfg.epoch_unit``
     (``epoch_windows``: "windows" = W // B steps of B windows, the remainder dropped differently
     each epoch; "act" = one window per demo, the last batch's padded rows masked out and the
-    metrics weighed by real rows), the EMA updated after every step. Pure."""
+    metrics weighed by real rows), the EMA updated after every step; ``posterior``: the frozen
+    encoder of the latent terms (dexjax.train.policy_loss.make_posterior). Pure."""
     grad_fn = jax.value_and_grad(policy_loss, has_aux=True)
 
     def epoch(state: TrainState, data: PolicyData, key: jax.Array):
@@ -89,7 +90,8 @@ def make_epoch(
         def one_step(st, xs):
             widx, ok, k = xs
             batch = gather_batch(data, cfg.policy, widx, jax.random.fold_in(k, 1), cfg.obs_noise)
-            (_, metrics), grads = grad_fn(st.params, cfg, decode, batch, k, True, weights, ok)
+            (_, metrics), grads = grad_fn(st.params, cfg, decode, batch, k, True, weights, ok,
+                                            posterior)
             updates, opt_state = opt.update(grads, st.opt_state, st.params)
             params = optax.apply_updates(st.params, updates)
             st = st.replace(params=params, opt_state=opt_state, step=st.step + 1,
@@ -125,12 +127,12 @@ class TrainResult:
 
 
 def make_epochs(
-    cfg: PolicyTrainConfig, decode: Decoder | None
+    cfg: PolicyTrainConfig, decode: Decoder | None, posterior: Posterior | None = None
 ) -> Callable[[TrainState, PolicyData, jax.Array, int], tuple[TrainState, jax.Array]]:
     """epochs(state, data, run_key, length) -> (state, losses [length]): ``length`` epochs in one
     ``lax.scan`` (``length`` static), epoch e keyed ``epoch_key(run_key, e)`` whatever the
     blocks, so any split of a run into blocks gives the same run. Pure."""
-    epoch = make_epoch(cfg, decode)
+    epoch = make_epoch(cfg, decode, posterior)
 
     def epochs(state, data, run_key, length):
         def body(st, _):
@@ -143,11 +145,12 @@ def make_epochs(
 
 
 def make_train(
-    cfg: PolicyTrainConfig, data: PolicyData, decode: Decoder | None
+    cfg: PolicyTrainConfig, data: PolicyData, decode: Decoder | None,
+    posterior: Posterior | None = None,
 ) -> Callable[[jax.Array], TrainResult]:
     """The whole run as one pure function of a key: ``jax.jit(jax.vmap(make_train(...)))(keys)``
     trains several seeds at once; the epochs of ``make_epochs``, keyed as in ``fit_seeds``."""
-    epochs = make_epochs(cfg, decode)
+    epochs = make_epochs(cfg, decode, posterior)
     every = cfg.eval_every
     blocks, rest = (cfg.epochs // every, cfg.epochs % every) if every else (0, cfg.epochs)
 
@@ -257,7 +260,8 @@ def fit_seeds(
         vae_cfg, vae_params = None, None
     cfgs = [seed_config(cfg, s) for s in seeds]
     decode = make_decoder(vae_cfg, vae_params, cfg.policy, norm)
-    run = stacked_epochs(make_epochs(cfg, decode), len(seeds))
+    run = stacked_epochs(make_epochs(cfg, decode, make_posterior(vae_cfg, vae_params)),
+                         len(seeds))
     keys = jnp.stack([jnp.stack(jax.random.split(jax.random.PRNGKey(s))) for s in seeds])
     k_init, k_run = keys[:, 0], keys[:, 1]
     fresh = jax.vmap(functools.partial(init_state, cfg, total_steps=run_steps(cfg, data)))(k_init)
