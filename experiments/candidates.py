@@ -1,8 +1,9 @@
 """The candidate fixes of the latent head's swing, each a noise-robustness study of its own.
 
 Every candidate is the same study (experiments/noise_robustness.py: 15 demos, both heads, the
-same seeds, episodes, epochs and evaluation epochs) with a few --base flags: the settings of both
-heads alike. ``flags NAME`` prints a candidate's flags (experiments/candidates_gpu.sh runs them);
+same seeds, episodes, epochs, epoch unit and evaluation epochs) with a few --base flags: the
+settings of both heads alike. The epoch unit is the study's (experiments/candidates_gpu.sh:
+ACT's by default), not the candidate's. ``flags NAME`` prints a candidate's flags (experiments/candidates_gpu.sh runs them);
 ``table DIR`` reads each candidate's study folder DIR/<name>/summary.json and prints the table of
 docs/results.md: per candidate and head, the noisy final distance at every evaluated epoch, the
 stability metrics, the reduction at the last epoch with its seed-level interval.
@@ -19,26 +20,24 @@ from pathlib import Path
 
 from dexjax.train.policy_config import ACT_RECIPE
 
-ACT_UNIT = ["--base.policy-train.epoch-unit", "act"]
 CANDIDATES: dict[str, list[str]] = {
-    # today's recipe counted in ACT's unit: constant lr 1e-4, batch 64 (one step of 15 windows)
-    "constant": ACT_UNIT,
+    # today's recipe: constant lr 1e-4, batch 64 (ACT unit: one step of the 15 windows)
+    "constant": [],
     # an exponential moving average of the weights, evaluated (diffusion policy, robomimic)
-    "ema": [*ACT_UNIT, "--base.policy-train.ema-decay", "0.99"],
+    "ema": ["--base.policy-train.ema-decay", "0.99"],
     # linear warm-up, then cosine decay of the lr to its end
-    "cosine": [*ACT_UNIT, "--base.policy-train.lr-schedule", "cosine",
-               "--base.policy-train.warmup-steps", "50"],
-    "ema_cosine": [*ACT_UNIT, "--base.policy-train.ema-decay", "0.99",
-                   "--base.policy-train.lr-schedule", "cosine",
-                   "--base.policy-train.warmup-steps", "50"],
+    "cosine": ["--base.policy-train.lr-schedule", "cosine", "--base.policy-train.warmup-steps",
+               "50"],
+    "ema_cosine": ["--base.policy-train.ema-decay", "0.99", "--base.policy-train.lr-schedule",
+                   "cosine", "--base.policy-train.warmup-steps", "50"],
     # z pulled to the frozen encoder's posterior of the target chunk: 0.01 x mean_d of its
     # distance in posterior stds squared (early in training ~10, the BC loss ~0.05-0.09;
     # docs/data/candidates_h200_2026-12-22/*/tables/diagnostics.csv)
-    "latent_reg": [*ACT_UNIT, "--base.policy-train.latent-reg", "0.01"],
+    "latent_reg": ["--base.policy-train.latent-reg", "0.01"],
     # z decoded with one posterior std of noise in training: a flatter minimum in z
-    "latent_noise": [*ACT_UNIT, "--base.policy-train.latent-noise", "1.0"],
+    "latent_noise": ["--base.policy-train.latent-noise", "1.0"],
     # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
-    "act_recipe": [*ACT_UNIT, "--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
+    "act_recipe": ["--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
                    "--base.policy-train.lr", str(ACT_RECIPE["lr"])],
 }
 """Candidate name -> the --base flags it adds to the noise-robustness study."""
