@@ -9,6 +9,7 @@ docs/results.md: per candidate and head, the noisy final distance at every evalu
 stability metrics, the reduction at the last epoch with its seed-level interval.
 
     python experiments/candidates.py flags ema
+    python experiments/candidates.py pipeline smooth_vae results/gpu_study/pipeline
     python experiments/candidates.py table results/candidates
 """
 
@@ -36,11 +37,20 @@ CANDIDATES: dict[str, list[str]] = {
     "latent_reg": ["--base.policy-train.latent-reg", "0.01"],
     # z decoded with one posterior std of noise in training: a flatter minimum in z
     "latent_noise": ["--base.policy-train.latent-noise", "1.0"],
+    # a smoother latent: the VAE's KL weight 1e-2 (the default 1e-3) after a 1,000-step ramp, so
+    # the posterior is wider and the decoder flatter per unit z; its own pipeline (PIPELINES),
+    # guarded by its cover report (vae_cover.json)
+    "smooth_vae": ["--base.vae.gamma", "0.01", "--base.vae.kl-warmup", "1000"],
     # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
     "act_recipe": ["--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
                    "--base.policy-train.lr", str(ACT_RECIPE["lr"])],
 }
 """Candidate name -> the --base flags it adds to the noise-robustness study."""
+
+PIPELINES: dict[str, str] = {"smooth_vae": "smooth"}
+"""Candidates whose flags change the prepared pipeline (the VAE) -> the suffix of their pipeline
+folder: candidate NAME runs on PIPELINE_<suffix> (``pipeline NAME PIPELINE``), the rest on
+PIPELINE."""
 
 
 def candidate_table(root: Path) -> str:
@@ -74,11 +84,16 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="what", required=True)
     f = sub.add_parser("flags", help="print a candidate's --base flags")
     f.add_argument("name", choices=sorted(CANDIDATES))
+    pp = sub.add_parser("pipeline", help="the prepared pipeline folder a candidate runs on")
+    pp.add_argument("name", choices=sorted(CANDIDATES))
+    pp.add_argument("root", help="the pipeline folder of the candidates that keep the VAE")
     t = sub.add_parser("table", help="the candidate table of the study folders under DIR")
     t.add_argument("dir")
     args = p.parse_args(argv)
     if args.what == "flags":
         print(" ".join(CANDIDATES[args.name]))
+    elif args.what == "pipeline":
+        print(f"{args.root}_{PIPELINES[args.name]}" if args.name in PIPELINES else args.root)
     else:
         print(candidate_table(Path(args.dir)))
     return 0

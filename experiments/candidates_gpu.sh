@@ -10,7 +10,8 @@
 #
 # Usage: [STUDY_ARGS=...] [CANDIDATES="constant ema ..."] [JOBS=3] [AGGREGATE=1] \
 #          bash experiments/candidates_gpu.sh RES PIPELINE [BUDGET_S]
-# PIPELINE/<method>/ must be prepared (noise_robustness.py --prepare-only, any machine).
+# PIPELINE/<method>/ must be prepared (noise_robustness.py --prepare-only, any machine), and
+# PIPELINE_<suffix>/default/ for a candidate that changes the VAE (candidates.py PIPELINES).
 set -u
 res=${1:?usage: candidates_gpu.sh RES PIPELINE [BUDGET_S]}
 pipeline=${2:?usage: candidates_gpu.sh RES PIPELINE [BUDGET_S]}
@@ -30,12 +31,15 @@ nvidia-smi -L 2>/dev/null | tee -a "$res/logs/devices.txt"
 flags() {  # the study flags of candidate $1 ("paper": the paper's method word, no candidate)
   if [ "$1" = paper ]; then echo "--methods paper"; else python3 experiments/candidates.py flags "$1"; fi
 }
+pipe() {  # the prepared pipeline of candidate $1 (experiments/candidates.py PIPELINES)
+  if [ "$1" = paper ]; then echo "$pipeline"; else python3 experiments/candidates.py pipeline "$1" "$pipeline"; fi
+}
 job() {  # one head of candidate $1 (shard $2 of 2), within the budget left
-  timeout "$(left)" python3 experiments/noise_robustness.py --pipeline "$pipeline" \
+  timeout "$(left)" python3 experiments/noise_robustness.py --pipeline "$(pipe "$1")" \
     --out "$res/$1" $study_args $(flags "$1") --shard "$2/2" >> "$res/logs/${1}_w$2.log" 2>&1
   echo "$1 shard $2 rc=$? $(date -u +%T)"
 }
-export -f job flags left
+export -f job flags pipe left
 export res pipeline study_args end
 echo "== train $(date -u +%T), $jobs jobs at a time"
 for name in $names; do for i in 0 1; do echo "$name $i"; done; done |
@@ -43,7 +47,7 @@ for name in $names; do for i in 0 1; do echo "$name $i"; done; done |
 if [ "${AGGREGATE:-1}" = 1 ]; then
   echo "== aggregate $(date -u +%T)"
   for name in $names; do
-    timeout "$(left)" python3 experiments/noise_robustness.py --pipeline "$pipeline" \
+    timeout "$(left)" python3 experiments/noise_robustness.py --pipeline "$(pipe "$name")" \
       --out "$res/$name" $study_args $(flags "$name") --aggregate-only \
       >> "$res/logs/${name}_aggregate.log" 2>&1
     echo "$name aggregate rc=$? $(date -u +%T)"

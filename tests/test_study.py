@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from study_fakes import noise_robustness, num_demos, patch_study
+from study_fakes import experiment, noise_robustness, num_demos, patch_study
 
 from dexjax import schema as S
 from dexjax.presets import PAPER_SETTINGS, apply_method, quickstart_config
@@ -140,3 +140,25 @@ def test_the_quickstart_table_is_in_cm_and_percent_with_its_intervals():
     assert line[:2] == ["latent", "1"]
     assert "6.2 [5.0, 7.0]" in text and "31 [18, 47]" in text and "88 [73, 95]" in text
     assert "36 (1)" in text and "3 training seeds" in text
+
+
+candidates = experiment("candidates")
+
+
+@pytest.mark.parametrize("name", sorted(candidates.CANDIDATES))
+def test_every_candidate_reaches_both_heads(name, fake_study, tmp_path):
+    """A candidate's flags (experiments/candidates.py) are accepted by the study and set, in the
+    config both heads train with, the fields they name, to the values they give."""
+    flags = candidates.CANDIDATES[name]
+    noise_robustness.main(["--scale", "tiny", *flags, "--out", str(tmp_path / name)])
+    given = dict(zip(flags[::2], flags[1::2]))
+    heads = {c[1] for c in fake_study}
+    assert heads == {"latent", "direct"}
+    for base, head, _ in fake_study:
+        tcfg = policy_train_config(base, head, 0)
+        for flag, value in given.items():
+            path = flag.removeprefix("--base.").replace("-", "_").split(".")
+            obj = tcfg if path[0] == "policy_train" else base
+            for part in path[1:] if path[0] == "policy_train" else path:
+                obj = getattr(obj, part)
+            assert str(obj) == value or float(obj) == float(value), (flag, obj)
