@@ -215,3 +215,26 @@ def test_kept_evaluation_episodes_export_with_their_replayed_states(tmp_path):
     meta = pq.read_table(tmp_path / "ds" / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
     assert meta.column("dexjax/policy").to_pylist() == ["latent"]
     assert meta.column("dexjax/noise_scale").to_pylist() == [1.0]
+
+
+# -- issue 26 ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["../../ESCAPED_demo", "sub/demo", "..", ""])
+def test_import_lerobot_refuses_path_escape(exported, tmp_path, name):
+    """H1: an episode name from a downloaded dataset's meta/episodes becomes <out>/<name>.npz;
+    a name that is not one plain path component is refused before anything is written."""
+    import shutil
+
+    root = tmp_path / "a" / "b" / "ds"
+    shutil.copytree(exported, root)
+    path = next((root / "meta" / "episodes").glob("*/*.parquet"))
+    table = pq.read_table(path)
+    names = table.column("dexjax/name").to_pylist()
+    names[0] = name
+    column = table.column_names.index("dexjax/name")
+    pq.write_table(table.set_column(column, "dexjax/name", pa.array(names)), path)
+    with pytest.raises(ValueError, match=f"episode name {name!r} is not a plain file name"):
+        import_lerobot(root, tmp_path / "a" / "b" / "out", log=lambda s: None)
+    written = [p for p in tmp_path.rglob("*") if p.is_file() and root not in p.parents]
+    assert written == []  # neither in --out nor two folders up

@@ -111,6 +111,18 @@ def _episode_metas(root: Path) -> dict[int, dict]:
 # ------------------------------------------------------------------------------------- import
 
 
+def check_episode_name(name: str, root: str | Path = "") -> None:
+    """Raise ValueError naming ``name`` unless it is one plain path component (no folder
+    separator, not "", "." or "..", no NUL): an episode's name becomes the file
+    ``<out>/<name>.npz``, and a dataset's names must never write outside ``--out``."""
+    plain = (name not in ("", ".", "..") and "/" not in name and "\\" not in name
+             and "\0" not in name and Path(name).name == name)
+    if not plain:
+        where = f"{root}: " if root else ""
+        raise ValueError(f"{where}episode name {name!r} is not a plain file name; expected one "
+                         "path component without '/', '\\' or '..' (it names <out>/<name>.npz)")
+
+
 def _validate(env, actions: np.ndarray, object_pose: np.ndarray, tol: float) -> dict:
     """The validation of dexjax.sim.demos.make_demos: replay ``actions`` open loop from the first
     action with the cube at its recorded start; passed when the physics stays finite, the cube
@@ -159,6 +171,8 @@ def import_lerobot(root: str | Path, out_dir: str | Path, preprocess: bool = Fal
     cfg = DemosConfig() if cfg is None else cfg
     episodes, fps, info = read_lerobot(root)
     names = [str(e.meta.get("name", f"episode_{i:03d}")) for i, e in enumerate(episodes)]
+    for name in names:
+        check_episode_name(name, root)
     if len(set(names)) != len(names):
         raise ValueError(f"{root}: episode names repeat ({names}); expected one name each")
     raw = {f"raw/{n}_retargeted.npz": Trajectory(e.actions, fps, meta={"name": n})
