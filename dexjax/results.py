@@ -16,7 +16,9 @@ refuses a column the schema does not give that table (``dexjax.schema.SchemaErro
 reads them back as pandas DataFrames (``dexjax.analysis``).
 
 Every file is written atomically (``atomic_open``): a crash mid-write leaves the previous file
-(or none), never a half-written one.
+(or none), never a half-written one. A command that writes a folder holds its lock
+(``folder_lock``: a second writer is refused in one line) and refuses a folder that holds
+another kind of run (``check_output_folder``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import datetime as _dt
+import fcntl
 import hashlib
 import json
 import math
@@ -78,6 +81,66 @@ class ResultsDir:
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
         return atomic_write_text(self.path / "summary.json",
                                  json.dumps(dict(summary), indent=2, default=float) + "\n")
+
+
+LOCK_FILE = ".dexjax.lock"
+"""In a results folder while a process writes it: the advisory lock of ``folder_lock`` (the
+file stays; the lock goes with the process that held it, however it ended)."""
+
+
+class FolderBusy(OSError):
+    """Another process writes the results folder (``folder_lock``)."""
+
+
+@contextlib.contextmanager
+def folder_lock(path: str | Path) -> Iterator[Path]:
+    """Hold the write lock of results folder ``path`` (created when missing) for the block: an
+    exclusive ``flock`` on ``path/.dexjax.lock``, which the kernel releases when the process
+    ends (Ctrl-C, a crash or SIGKILL included), so no stale lock is ever left.
+
+    Raises:
+        FolderBusy: another process (or another lock of this one) holds it, naming the folder
+            and the pid that took it.
+    """
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    with open(path / LOCK_FILE, "a+") as fh:  # closing it releases the lock
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "?"
+            raise FolderBusy(f"{path} is being written by another dexjax process (pid {holder}, "
+                             f"lock {path / LOCK_FILE}); expected one writer: wait for it to end "
+                             "or use another --out folder") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        yield path
+
+
+def check_output_folder(path: str | Path, study: str) -> None:
+    """Refuse to write a ``study`` run into ``path`` when it holds another run: a config.json of
+    another study, or checkpoints/ (a training run's). A missing or empty folder, or one of an
+    earlier ``study`` run (which the new one replaces), passes.
+
+    Raises:
+        ValueError naming the folder, what it holds and what was expected.
+    """
+    path = Path(path)
+    config = path / "config.json"
+    if config.is_file():
+        try:
+            held = json.loads(config.read_text()).get("study")
+        except (json.JSONDecodeError, AttributeError):
+            held = "<unreadable>"
+        if held != study:
+            raise ValueError(f"{path} holds another run (config.json of a {held!r} run); "
+                             f"expected a new folder or one of an earlier {study!r} run")
+    if (path / "checkpoints").exists():
+        raise ValueError(f"{path} holds checkpoints/ (a training run); expected a new folder or "
+                         f"one of an earlier {study!r} run")
 
 
 @contextlib.contextmanager

@@ -316,3 +316,72 @@ def test_the_quickstart_refuses_a_method_word_it_cannot_honour(flags, words, tmp
     code, _, err = run(["quickstart", *flags, "--out", tmp_path / "q"], capsys)
     assert code == 2 and len(err) == 1 and all(w in err[0] for w in words), err
     assert not (tmp_path / "q").exists()
+
+
+# -- issue 26: results folders that stay true ---------------------------------------------------
+
+
+def test_evaluate_refuses_an_out_that_holds_another_run(demos, tmp_path, capsys):
+    """H2: `evaluate --out` a policy folder (its config.json and checkpoints) or a quickstart
+    folder (config.json of the quickstart) is refused in one line before any episode runs; the
+    folder keeps every file as it was."""
+    policy = tmp_path / "policy"
+    save_zero_policy(policy / "checkpoints")
+    ResultsDir(policy).write_config(PolicyTrainConfig(policy=PCFG, epochs=1), study="policy")
+    quick = tmp_path / "quick"
+    ResultsDir(quick).write_config(presets.quickstart_config("tiny"), study="quickstart")
+    (quick / "summary.json").write_text('{"vae_s": 70.0}\n')
+    flags = ["evaluate", "--policy", policy, "--episodes", "1", "--backend", "c",
+             "--demos", demos[0]]
+    for out, held in ((policy, "'policy'"), (quick, "'quickstart'")):
+        before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+        code, _, err = run([*flags, "--out", out], capsys)
+        assert code == 1 and len(err) == 1, err
+        assert f"{out} holds another run (config.json of a {held} run)" in err[0]
+        assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    (policy / "config.json").unlink()  # checkpoints alone: a training run all the same
+    code, _, err = run([*flags, "--out", policy], capsys)
+    assert code == 1 and f"{policy} holds checkpoints/ (a training run)" in err[0]
+
+
+def test_evaluate_into_an_earlier_evaluation_keeps_only_the_new_episodes(tmp_path,
+                                                                          monkeypatch):
+    """M5: an evaluation's --out reused by a second evaluation holds that evaluation's kept
+    episodes alone (the first kept 2 at noise 0; the second keeps 1 at noise 1). The episodes
+    are stood in for: each kept one is a file, as evaluate_c saves them."""
+    import types
+
+    from dexjax.evaluate import backends
+    from dexjax.evaluate.metrics import episode_rows
+
+    def episodes(policy, env_cfg, eval_cfg, config, rollout_dir=None, **extra):
+        for i in range(eval_cfg.keep_rollouts):
+            (rollout_dir / f"{config}_ep{i}.npz").parent.mkdir(parents=True, exist_ok=True)
+            (rollout_dir / f"{config}_ep{i}.npz").write_bytes(b"episode")
+        k = eval_cfg.episodes
+        return episode_rows({"final_dist_m": [0.1] * k, "success": [False] * k,
+                             "lifted": [False] * k, "nan": [False] * k}, config, 0,
+                            noise=eval_cfg.noise, backend="c", real_robot=False, head="direct")
+
+    monkeypatch.setattr(backends, "evaluate_policy", episodes)
+    policy = types.SimpleNamespace(cfg=PolicyTrainConfig(policy=PCFG, epochs=1))
+    out = tmp_path / "ev"
+    for noise, kept, name in ((0.0, 2, "first"), (1.0, 1, "second")):
+        ecfg = backends.EvalConfig(episodes=2, keep_rollouts=kept, noise=noise, backend="c")
+        backends.run_evaluation(policy, EnvConfig(), ecfg, out, config=name)
+    assert sorted(p.name for p in (out / "rollouts").iterdir()) == ["second_ep0.npz"]
+    assert json.loads((out / "config.json").read_text())["eval"]["noise"] == 1.0
+
+
+def test_evaluate_refuses_a_second_writer(demos, tmp_path, capsys):
+    """M4: a second `evaluate` into the --out another process writes is refused in one line;
+    the first one's files stay."""
+    from dexjax.results import folder_lock
+
+    policy = tmp_path / "policy"
+    save_zero_policy(policy / "checkpoints")
+    with folder_lock(tmp_path / "ev"):
+        code, _, err = run(["evaluate", "--policy", policy, "--episodes", "1", "--backend", "c",
+                            "--demos", demos[0], "--out", tmp_path / "ev"], capsys)
+    assert code == 1 and len(err) == 1 and "is being written by another dexjax process" in err[0]
+    assert sorted(p.name for p in (tmp_path / "ev").iterdir()) == [".dexjax.lock"]

@@ -369,3 +369,39 @@ def test_latent_head_with_the_anchor_offset(setup):
         assert make_decoder(VAE, vparams, no_offset, norm)(z).shape == plain.shape
     with pytest.raises(ValueError, match="Normalizer"):
         make_decoder(VAE, vparams, pc, None)
+
+
+def test_policy_training_stops_on_a_non_finite_loss(setup, tmp_path, monkeypatch):
+    """Issue 26 H6: an epoch whose loss is NaN for one seed (here made so by a stand-in epoch
+    on stand-in params, which keeps the test fast) stops the run, naming the seed and the epoch,
+    before that epoch is evaluated or saved: the checkpoints stay at the epoch before."""
+    from dexjax.train import policy_loop
+    from dexjax.train.policy_checkpoint import TrainState
+
+    def small_state(cfg, key, total_steps=None):
+        w = jax.random.normal(key, (3,))
+        return TrainState(params={"w": w}, opt_state={"m": jnp.zeros(3)},
+                          step=jnp.zeros((), jnp.int32), epoch=jnp.zeros((), jnp.int32), ema=None)
+
+    def nan_from_epoch_3(cfg, decode):
+        def epochs(state, data, run_key, length):
+            e = state.epoch + 1
+            loss = jnp.where((e >= 3) & (run_key[0] == jax.random.split(
+                jax.random.PRNGKey(5))[1][0]), jnp.nan, 1.0)
+            return state.replace(epoch=state.epoch + length), jnp.full((length,), loss)
+        return epochs
+
+    monkeypatch.setattr(policy_loop, "make_epochs", nan_from_epoch_3)
+    monkeypatch.setattr(policy_loop, "init_state", small_state)
+    _, vparams, norm, data = setup
+    cfg = PolicyTrainConfig(policy=dataclasses.replace(POLICY, head="direct"), epochs=5,
+                            batch_size=16, eval_every=1, checkpoint_every=1)
+    dirs = [tmp_path / "s3", tmp_path / "s5"]
+    evaluated = []
+    with pytest.raises(FloatingPointError, match=r"loss is \{5: nan\} \(seed: loss\) at epoch 3; "
+                                                 r"expected finite"):
+        fit_seeds(cfg, data, norm, VAE, vparams, (3, 5), dirs, log=None,
+                  eval_fns=[lambda p, e: evaluated.append(e) or {}] * 2)
+    assert evaluated == [1, 1, 2, 2]
+    for d in dirs:
+        assert sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) == [1, 2]

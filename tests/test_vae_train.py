@@ -285,3 +285,61 @@ def test_analysis_on_trained_vae(full_run, tmp_path):
     assert (tmp_path / "an" / "figures" / "latent.png").exists()
     assert np.isfinite(summary["joint_rad"]) and summary["frames"] == 80
     assert summary["wrist_mm"] >= 0 and 0 <= summary["roughness"] < 2
+
+
+# -- issue 26 ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("field, dim", [("std", 4), ("mean", 0)])
+def test_a_prior_with_non_finite_statistics_is_refused(prior, tmp_path, field, dim):
+    """H6: a prior.npz whose std or mean holds a NaN is refused when read, naming the file, the
+    field and the dimension; nothing is trained or saved."""
+    with np.load(prior / "prior.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays[field] = arrays[field].copy()
+    arrays[field][dim] = np.nan
+    (tmp_path / "p").mkdir()
+    np.savez(tmp_path / "p" / "prior.npz", **arrays)
+    with pytest.raises(ValueError, match=rf"prior.npz: {field} is nan at dimension {dim} "
+                                         r"\(1 of 25 non-finite\); expected finite"):
+        train_vae(TINY, TCFG, tmp_path / "p", tmp_path / "run", show_progress=False)
+    assert Checkpointer(tmp_path / "run" / "checkpoints").all_steps() == []
+
+
+def test_an_integer_prior_is_refused(prior, tmp_path):
+    """L5: frames stored as integers (milliradians) are refused when read."""
+    from dexjax.data.windows import load_prior
+
+    with np.load(prior / "prior.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["frames"] = np.round(arrays["frames"] * 1000).astype(np.int32)
+    np.savez(tmp_path / "prior.npz", **arrays)
+    with pytest.raises(ValueError, match=r"prior.npz: frames are int32; expected float"):
+        load_prior(tmp_path)
+
+
+def test_vae_train_refuses_a_second_writer(prior, tmp_path):
+    """M4: a second `vae train` into the --out another one writes is refused in one line,
+    naming the folder and the holder's pid, before it writes anything."""
+    import os
+
+    from dexjax.results import FolderBusy, folder_lock
+
+    with folder_lock(tmp_path / "run"):
+        with pytest.raises(FolderBusy, match=rf"run is being written by another dexjax process "
+                                             rf"\(pid {os.getpid()},"):
+            train_vae(TINY, TCFG, prior, tmp_path / "run", show_progress=False)
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [".dexjax.lock"]
+
+
+def test_a_finished_vae_run_again_keeps_its_timing(prior, full_run, tmp_path):
+    """M3: `vae train` on a finished run trains nothing and leaves its summary.json (the
+    train_seconds of the run that trained) as it was."""
+    import shutil
+
+    out = tmp_path / "again"
+    shutil.copytree(full_run[0], out)
+    before = (out / "summary.json").read_text()
+    _, metrics = train_vae(TINY, TCFG, prior, out, show_progress=False)
+    assert (out / "summary.json").read_text() == before
+    assert metrics["train_seconds"] == json.loads(before)["train_seconds"]

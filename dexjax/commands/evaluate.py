@@ -57,6 +57,7 @@ def register(subparsers) -> None:
 def main(args: argparse.Namespace) -> int:
     from dexjax.evaluate.backends import EvalConfig, run_evaluation
     from dexjax.evaluate.metrics import format_table
+    from dexjax.results import check_output_folder
     from dexjax.train.policy_checkpoint import load_policy
 
     noise = one_noise(args.noise, getattr(args, "env.noise_scale"), EvalConfig().noise)
@@ -69,6 +70,8 @@ def main(args: argparse.Namespace) -> int:
             return 3
         eval_cfg = dataclasses.replace(eval_cfg,
                                        keep_rollouts=max(eval_cfg.keep_rollouts, eval_cfg.episodes))
+    if args.out is not None:  # before any work; run_evaluation checks again and locks it
+        check_output_folder(args.out, "evaluate")
     policy = load_policy(args.policy)
     env_cfg = dataclass_from_args(task_for(args.policy, args.demos), args, prefix="env.")
     eval_cfg = dataclasses.replace(eval_cfg, noise=noise)  # config.json records the noise used

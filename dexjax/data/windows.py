@@ -84,6 +84,11 @@ def check_prior_arrays(frames, seq_offsets, split, mean, std, where: str = "Prio
     for name, v in (("mean", mean), ("std", std)):
         if np.asarray(v).shape != (ACTION_DIM,):
             raise ValueError(f"{where}: {name} has shape {np.asarray(v).shape}; expected [25]")
+        bad = np.flatnonzero(~np.isfinite(np.asarray(v, float)))
+        if len(bad):
+            raise ValueError(f"{where}: {name} is {np.asarray(v)[bad[0]]} at dimension {bad[0]} "
+                             f"({len(bad)} of 25 non-finite); expected finite statistics "
+                             "(rebuild the prior)")
     if np.any(np.asarray(std) <= 0):
         raise ValueError(f"{where}: std has entries <= 0; expected positive (clipped at 1e-2)")
 
@@ -140,6 +145,9 @@ def load_prior(path: str | Path) -> PriorDataset:
                          "std") from e
     except Exception as e:
         raise ValueError(f"{npz}: not a readable prior ({type(e).__name__}: {e})") from e
+    if not np.issubdtype(arrays["frames"].dtype, np.floating):
+        raise ValueError(f"{npz}: frames are {arrays['frames'].dtype}; expected float radians "
+                         "and metres (an integer prior is in other units)")
     info_path = d / "prior.json"
     info = json.loads(info_path.read_text()) if info_path.exists() else {}
     check_prior_arrays(**arrays, where=str(npz))

@@ -8,8 +8,10 @@ drawn per episode). The two backends therefore run the same conditions with diff
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +34,13 @@ from dexjax.evaluate.rollout import (
 from dexjax.models.policy import predict_chunk
 from dexjax.parallel import make_sharded
 from dexjax.progress import progress
-from dexjax.results import ResultsDir, atomic_open, atomic_write_text
+from dexjax.results import (
+    ResultsDir,
+    atomic_open,
+    atomic_write_text,
+    check_output_folder,
+    folder_lock,
+)
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demos import read_index, task_config
 from dexjax.sim.task import EnvConfig
@@ -285,42 +293,41 @@ def evaluate_policy(
                       progress_desc=progress_desc, **extra)
 
 
-def run_evaluation(
-    policy,
-    env_cfg,
-    eval_cfg: EvalConfig,
-    out_dir: str | Path | None = None,
-    config: str = "policy",
-    **extra,
-) -> tuple[list[dict], list[dict]]:
+def run_evaluation(policy, env_cfg, eval_cfg: EvalConfig, out_dir: str | Path | None = None,
+                   config: str = "policy", **extra) -> tuple[list[dict], list[dict]]:
     """Evaluate and (optionally) write a results folder: config.json, tables/episodes.csv,
     tables/aggregate.csv, summary.json (seconds, episodes per second). Progress goes to stderr
     (dexjax.progress: a bar on a terminal, lines in a log).
 
     Returns:
         (episode rows, aggregate rows).
+
+    Raises:
+        ValueError: ``out_dir`` holds another kind of run (a policy's, a quickstart's:
+            dexjax.results.check_output_folder), before any episode runs.
+        dexjax.results.FolderBusy: another process writes ``out_dir``.
     """
-    t0 = time.perf_counter()
-    rollout_dir = None if out_dir is None else Path(out_dir) / "rollouts"
-    rows = evaluate_policy(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir,
-                           progress_desc=f"evaluate {config} (noise {eval_cfg.noise:g})", **extra)
-    seconds = time.perf_counter() - t0
-    agg = aggregate(rows, by=(S.CONFIG, S.HEAD, S.NOISE, S.BACKEND, S.REAL_ROBOT))
     if out_dir is not None:
-        rd = ResultsDir(out_dir)
-        rd.write_config(
-            {"eval": to_dict(eval_cfg), "env": to_dict(env_cfg), "policy": to_dict(policy.cfg)},
-            study="evaluate",
-        )
-        rd.write_table(S.EPISODES_TABLE.name, rows)
-        rd.write_table(S.AGGREGATE_TABLE.name, agg)
-        rd.write_summary(
-            {
-                "seconds": seconds,
-                "episodes_per_second": len(rows) / seconds,
-                "device": str(jax.devices()[0]),
-            }
-        )
+        check_output_folder(out_dir, "evaluate")
+    with contextlib.nullcontext() if out_dir is None else folder_lock(out_dir):
+        t0 = time.perf_counter()
+        rollout_dir = None if out_dir is None else Path(out_dir) / "rollouts"
+        if rollout_dir is not None:  # an earlier evaluation's: its record, then its episodes
+            (Path(out_dir) / "config.json").unlink(missing_ok=True)
+            shutil.rmtree(rollout_dir, ignore_errors=True)
+        rows = evaluate_policy(policy, env_cfg, eval_cfg, config, rollout_dir=rollout_dir,
+                               progress_desc=f"evaluate {config} (noise {eval_cfg.noise:g})",
+                               **extra)
+        seconds = time.perf_counter() - t0
+        agg = aggregate(rows, by=(S.CONFIG, S.HEAD, S.NOISE, S.BACKEND, S.REAL_ROBOT))
+        if out_dir is not None:
+            rd = ResultsDir(out_dir)
+            rd.write_config({"eval": to_dict(eval_cfg), "env": to_dict(env_cfg),
+                             "policy": to_dict(policy.cfg)}, study="evaluate")
+            rd.write_table(S.EPISODES_TABLE.name, rows)
+            rd.write_table(S.AGGREGATE_TABLE.name, agg)
+            rd.write_summary({"seconds": seconds, "episodes_per_second": len(rows) / seconds,
+                              "device": str(jax.devices()[0])})
     return rows, agg
 
 

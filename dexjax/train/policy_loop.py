@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -237,6 +238,8 @@ def fit_seeds(
         one FitResult per seed, in the order of ``seeds``.
 
     Raises:
+        FloatingPointError: a seed's training loss became non-finite (nothing of that epoch
+            is evaluated or saved).
         ValueError: repeated seeds, a list whose length is not the number of seeds, some seeds
             with checkpoints and others without, both eval_fns and eval_stacked, or an
             eval_stacked that returns other than one row per seed.
@@ -270,6 +273,12 @@ def fit_seeds(
         e += 1
         for i in range(len(seeds)):
             losses[i].append(float(ls[i, 0]))
+        bad = {s: ls_i[-1] for s, ls_i in zip(seeds, losses) if not math.isfinite(ls_i[-1])}
+        if bad:  # as the VAE's training: the diverged state is neither evaluated nor saved
+            raise FloatingPointError(
+                f"the training loss is {bad} (seed: loss) at epoch {e}; expected finite. That "
+                f"state is not saved; the checkpoints stay at their last epoch (non-finite demos "
+                f"or normalisation? lower lr = {cfg.lr:g}?)")
         if cfg.eval_every and e % cfg.eval_every == 0:
             rows = (stacked_rows(eval_stacked, TrainedPolicy(cfg, state.policy_params, norm,
                                                               vae_cfg, vae_params), e, len(seeds))

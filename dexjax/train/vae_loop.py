@@ -17,6 +17,7 @@ The data and its batches: dexjax.train.vae_data; checkpoints: dexjax.train.vae_c
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -31,7 +32,7 @@ import optax
 from dexjax import schema as S
 from dexjax.models.vae import ChunkVAE, VAEConfig, init_params, kl_divergence, vae_loss
 from dexjax.progress import progress
-from dexjax.results import ResultsDir, write_csv
+from dexjax.results import ResultsDir, folder_lock, write_csv
 from dexjax.spaces import loss_weights
 from dexjax.train.checkpoint import Checkpointer, config_differences
 from dexjax.train.metrics import MetricsLog, action_errors
@@ -159,72 +160,79 @@ def train_vae(
 
     Returns:
         (params, metrics): the parameters at the last step, and the last validation scalars plus
-        ``step`` and ``train_seconds`` (of this call).
+        ``step`` and ``train_seconds`` (of this call; a run finished before returns its
+        summary.json, which keeps the time of the run that trained).
 
     Raises:
         ValueError: ``out_dir`` holds a checkpoint of another config, or a corrupt one.
         FloatingPointError: the loss of a block became non-finite (its state is not saved).
+        dexjax.results.FolderBusy: another process trains into ``out_dir``.
     """
-    rd = ResultsDir(out_dir)
-    config = run_config(cfg, train_cfg)
-    ckpt = Checkpointer(rd.checkpoint_dir, max_to_keep=train_cfg.keep_checkpoints)
-    resumed = ckpt.latest_step()
-    if resumed is not None:
-        _, meta = ckpt.read_meta(resumed)
-        diff = config_differences(meta.get("config", {}), config)
-        if diff:
-            raise ValueError(
-                f"{out_dir} holds a VAE run with another config ({'; '.join(diff)}); use a new "
-                "--out folder or the same settings to resume"
+    with folder_lock(out_dir):  # one writer per folder
+        rd = ResultsDir(out_dir)
+        config = run_config(cfg, train_cfg)
+        ckpt = Checkpointer(rd.checkpoint_dir, max_to_keep=train_cfg.keep_checkpoints)
+        resumed = ckpt.latest_step()
+        if resumed is not None:
+            _, meta = ckpt.read_meta(resumed)
+            diff = config_differences(meta.get("config", {}), config)
+            if diff:
+                raise ValueError(
+                    f"{out_dir} holds a VAE run with another config ({'; '.join(diff)}); use a new "
+                    "--out folder or the same settings to resume"
+                )
+        data = make_data(prior, cfg.chunk_len, train_cfg.stride, train_cfg.max_val_windows,
+                         cfg.chunk_frame, train_cfg.anchor_jitter)
+        state = init_state(cfg, train_cfg, jax.random.PRNGKey(train_cfg.seed))
+        if resumed is not None:
+            state = restore_state(ckpt, resumed, state, data, out_dir, prior)
+        else:
+            rd.write_config(
+                {**config, "prior": str(prior) if isinstance(prior, (str, Path)) else None},
+                study="vae_train",
             )
-    data = make_data(prior, cfg.chunk_len, train_cfg.stride, train_cfg.max_val_windows,
-                     cfg.chunk_frame, train_cfg.anchor_jitter)
-    state = init_state(cfg, train_cfg, jax.random.PRNGKey(train_cfg.seed))
-    if resumed is not None:
-        state = restore_state(ckpt, resumed, state, data, out_dir, prior)
-    else:
-        rd.write_config(
-            {**config, "prior": str(prior) if isinstance(prior, (str, Path)) else None},
-            study="vae_train",
+        log = MetricsLog(rd.path / "metrics.jsonl", resume_step=resumed)
+        end = train_cfg.steps if stop_after is None else min(stop_after, train_cfg.steps)
+        step = int(state.step)
+        t0 = time.perf_counter()
+        val: dict = {}
+        bar = progress(
+            end, initial=step, desc="vae", disable=None if show_progress is None else not show_progress
         )
-    log = MetricsLog(rd.path / "metrics.jsonl", resume_step=resumed)
-    end = train_cfg.steps if stop_after is None else min(stop_after, train_cfg.steps)
-    step = int(state.step)
-    t0 = time.perf_counter()
-    val: dict = {}
-    bar = progress(
-        end, initial=step, desc="vae", disable=None if show_progress is None else not show_progress
-    )
-    with bar:
-        while step < end:
-            nxt = min(end, (step // train_cfg.log_every + 1) * train_cfg.log_every)
-            state, block = _run_block(cfg, train_cfg, state, data, nxt - step)
-            if not math.isfinite(float(block[S.LOSS])):
-                raise FloatingPointError(
-                    f"the training loss is {float(block[S.LOSS])} at step {nxt} (mean of steps "
-                    f"{step + 1}..{nxt}); expected finite. That state is not saved; the "
-                    f"checkpoints in {rd.checkpoint_dir} stay at steps {ckpt.all_steps()} (lower "
-                    f"TrainConfig.lr = {train_cfg.lr:g}?)")
-            step = nxt
-            row = {
-                S.STEP: step,
-                **{k: float(v) for k, v in block.items()},
-                S.TIME_S: time.perf_counter() - t0,
-            }
-            if step % train_cfg.eval_every == 0 or step == end:
-                val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
-                row.update(val)
-                save_state(ckpt, state, data, config)
-            log.write(row)
-            bar.update(nxt - bar.n)
-            bar.set_postfix(
-                loss=f"{row[S.LOSS]:.4f}",
-                **({"val_rad": f"{val[S.VAL_JOINT_RAD]:.4f}"} if val else {}),
-            )
-    if not val:
-        val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
-    metrics = {S.STEP: step, "train_seconds": time.perf_counter() - t0, **val}
-    if step >= train_cfg.steps:
-        write_csv(rd.table_path(S.VAE_METRICS_TABLE.name), log.rows())
-        rd.write_summary(metrics)
-    return state.params, metrics
+        with bar:
+            while step < end:
+                nxt = min(end, (step // train_cfg.log_every + 1) * train_cfg.log_every)
+                state, block = _run_block(cfg, train_cfg, state, data, nxt - step)
+                if not math.isfinite(float(block[S.LOSS])):
+                    raise FloatingPointError(
+                        f"the training loss is {float(block[S.LOSS])} at step {nxt} (mean of steps "
+                        f"{step + 1}..{nxt}); expected finite. That state is not saved; the "
+                        f"checkpoints in {rd.checkpoint_dir} stay at steps {ckpt.all_steps()} (lower "
+                        f"TrainConfig.lr = {train_cfg.lr:g}?)")
+                step = nxt
+                row = {
+                    S.STEP: step,
+                    **{k: float(v) for k, v in block.items()},
+                    S.TIME_S: time.perf_counter() - t0,
+                }
+                if step % train_cfg.eval_every == 0 or step == end:
+                    val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
+                    row.update(val)
+                    save_state(ckpt, state, data, config)
+                log.write(row)
+                bar.update(nxt - bar.n)
+                bar.set_postfix(
+                    loss=f"{row[S.LOSS]:.4f}",
+                    **({"val_rad": f"{val[S.VAL_JOINT_RAD]:.4f}"} if val else {}),
+                )
+        if not val:
+            val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
+        metrics = {S.STEP: step, "train_seconds": time.perf_counter() - t0, **val}
+        summary = rd.path / "summary.json"
+        if resumed is not None and resumed >= train_cfg.steps and summary.exists():
+            # finished before: the summary (its train_seconds) stays that of the run that trained
+            return state.params, json.loads(summary.read_text())
+        if step >= train_cfg.steps:
+            write_csv(rd.table_path(S.VAE_METRICS_TABLE.name), log.rows())
+            rd.write_summary(metrics)
+        return state.params, metrics
