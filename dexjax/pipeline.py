@@ -6,8 +6,12 @@ printed comparison table and figures, all in one results folder (layout: dexjax.
 sub-folder per stage). Each stage is skipped when its output is already there, and the training
 stages resume from their checkpoints, so an interrupted quickstart picks up where it stopped.
 summary.json keeps, per stage, the time and the content hash (sha256) of each input file or
-checkpoint it consumed (``stage_inputs``), from the run that did the stage; a stage whose
-recorded inputs have changed since is not reused (``check_unchanged``: a clear error instead).
+checkpoint it consumed (``stage_inputs``), from the run that did the stage, written as each
+stage ends and, for the resumable training stages (VAE, policies), also as they begin, so an
+interrupted run leaves them too (``record_stage``). A stage whose recorded inputs have changed since, or whose output is there
+with no record of its inputs (a foreign file, an older dexjax's folder), is not reused or resumed
+(``reuse_stage``: a clear error instead). One process writes a folder at a time
+(dexjax.results.folder_lock).
 
 Scales (dexjax.presets): "tiny" (the notebook tests, ~2 min on a 2-core CPU), "default" (a 2-core
 CPU, about 15 minutes), "paper" (the paper's sizes; for one GPU).
@@ -32,7 +36,7 @@ from dexjax.evaluate.backends import evaluate_policy
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
 from dexjax.evaluate.metrics import aggregate
 from dexjax.presets import HEADS, QuickstartConfig
-from dexjax.results import ResultsDir, atomic_write_text, input_hashes, savefig
+from dexjax.results import ResultsDir, atomic_write_text, folder_lock, input_hashes, savefig
 from dexjax.retarget import retarget, retarget_batch
 from dexjax.retarget.plots import plot_retarget_strip
 from dexjax.retarget.prior import build_prior
@@ -87,8 +91,8 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
     train the VAE, make and validate the demos. Stages whose output exists are skipped (and keep
     the timings and input hashes an earlier run put in ``timings`` / ``inputs``: stage ->
     {file: sha256}, ``stage_inputs``); the VAE resumes from its checkpoint."""
-    timings = {} if timings is None else timings
-    inputs = {} if inputs is None else inputs
+    timings = _stage_timings(out) if timings is None else timings
+    inputs = stage_inputs(out) if inputs is None else inputs
     if cfg.real_sequence:
         t0 = _stage(log, "retarget the real sequence")
         retarget_real_sequence(Path(cfg.real_sequence), out / "retarget", cfg.prior.retarget, log)
@@ -96,49 +100,55 @@ def prepare(cfg: QuickstartConfig, out: Path, log: Callable[[str], None] = print
         inputs["retarget"] = input_hashes([cfg.real_sequence], out)
 
     t0 = _stage(log, "prior: generator -> retarget -> 25-D trajectories")
+    prior_npz = out / "prior" / "prior.npz"
+    # the dataset folders (dexycb, arctic, grab: gigabytes) are named in config.json only
+    prior_inputs = [f for f in (cfg.prior.mano_model,) if f]
     vae_done = vae_finished(out / "vae", cfg.vae, cfg.vae_train) and (out / "vae_cover.json").exists()
     if vae_done:
         log("the VAE finished and its cover report exists: the prior is not needed again")
-        check_unchanged("vae", inputs, input_hashes(_existing([out / "prior" / "prior.npz"]), out))
-    elif not (out / "prior" / "prior.npz").exists():
+        reuse_stage("vae", inputs, input_hashes(_existing([prior_npz]), out))
+    elif prior_npz.exists():
+        reuse_stage("prior", inputs, input_hashes(_existing(prior_inputs), out))
+    else:
         prior_cfg = dataclasses.replace(cfg.prior, chunk_len=cfg.vae.chunk_len)
         if cfg.workspace_from_scene:
             prior_cfg = dataclasses.replace(prior_cfg, workspace=scene_workspace(prior_cfg.workspace))
+        current = input_hashes(prior_inputs, out)
         report = build_prior(prior_cfg, out / "prior")
         log(f"prior: {report.get('frames', '?')} frames in {report.get('sequences', '?')} sequences")
-        timings["prior_s"] = time.perf_counter() - t0
-        # the dataset folders (dexycb, arctic, grab: gigabytes) are named in config.json only
-        inputs["prior"] = input_hashes([f for f in (prior_cfg.mano_model,) if f], out)
+        record_stage(out, "prior", time.perf_counter() - t0, current, timings, inputs)
 
     t0 = _stage(log, "LSTM VAE")
     if not vae_done:
+        current = input_hashes([prior_npz], out)
+        if any((out / "vae" / "checkpoints").glob("[0-9]*")):  # resumed: from the same prior
+            reuse_stage("vae", inputs, current)
+        record_stage(out, "vae", None, current, timings, inputs)  # before: a resume checks it
         _, vae_summary = train_vae(cfg.vae, cfg.vae_train, out / "prior", out / "vae")
         log(f"vae: {vae_summary}")
-        timings["vae_s"] = time.perf_counter() - t0
-        inputs["vae"] = input_hashes([out / "prior" / "prior.npz"], out)
+        record_stage(out, "vae", time.perf_counter() - t0, current, timings, inputs)
 
     t0 = _stage(log, "demos: simulated demonstrator -> retarget -> filter -> DTW -> validate")
-    if not (out / "demos" / "index.json").exists():
+    if (out / "demos" / "index.json").exists():
+        reuse_stage("demos", inputs, {})
+    else:
         make_demos(cfg.demos, out / "demos", retarget_batch, log=log)
-        timings["demos_s"] = time.perf_counter() - t0
-        inputs["demos"] = {}  # simulated: made from the config alone
+        record_stage(out, "demos", time.perf_counter() - t0, {}, timings,  # from the config
+                     inputs)
     demos, index = load_demos(out / "demos")
     plot_demos(out / "demos", ResultsDir(out / "demos").figure_path("demos"))
     log(f"demos: {len(demos)} of {cfg.demos.num} passed validation")
 
     t0 = _stage(log, "VAE cover: prior coverage, decoder floor and decoded replay on the demos")
     env_cfg = task_config(index)
+    cover_inputs = [prior_npz, latest_checkpoint(out / "vae"), *demo_files(out / "demos")]
     if vae_done:
-        check_unchanged("cover", inputs, input_hashes(_existing(
-            [out / "prior" / "prior.npz", latest_checkpoint(out / "vae"),
-             *demo_files(out / "demos")]), out))
+        reuse_stage("cover", inputs, input_hashes(_existing(cover_inputs), out))
         report = json.loads((out / "vae_cover.json").read_text())
     else:
+        current = input_hashes(cover_inputs, out)
         report = run_cover(out / "prior", out / "vae", demos, env_cfg, cfg, out / "vae_cover.json")
-        timings["cover_s"] = time.perf_counter() - t0
-        inputs["cover"] = input_hashes([out / "prior" / "prior.npz",
-                                        latest_checkpoint(out / "vae"),
-                                        *demo_files(out / "demos")], out)
+        record_stage(out, "cover", time.perf_counter() - t0, current, timings, inputs)
     log(format_cover(report))
     return Prepared(vae_dir=out / "vae", demos=demos, env_cfg=env_cfg)
 
@@ -165,26 +175,39 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
         raise ValueError(f"{out} holds a quickstart run with other settings ({'; '.join(diff[:4])}"
                          f"{'; ...' if len(diff) > 4 else ''}); use a new --out folder, or the "
                          "same settings to resume it")
-    root = ResultsDir(out)
-    root.write_config(cfg, study="quickstart")
-    timings, inputs = _stage_timings(out), stage_inputs(out)
-    prep = prepare(cfg, out, log, timings, inputs)
+    with folder_lock(out):  # one writer per folder
+        if recorded is None:  # a resumed run keeps the record (and "created") of the first
+            ResultsDir(out).write_config(cfg, study="quickstart")
+        timings, inputs = _stage_timings(out), stage_inputs(out)
+        agg = _run_stages(cfg, out, log, timings, inputs)
+    log("\n" + format_comparison(agg, len(cfg.seeds)))
+    log(format_cover(json.loads((out / "vae_cover.json").read_text())))
+    return agg
 
+
+def _run_stages(cfg: QuickstartConfig, out: Path, log: Callable[[str], None], timings: dict,
+                inputs: dict) -> list[dict]:
+    """``run_quickstart``'s stages into ``out`` (its lock held), recording each stage's time
+    and inputs in ``timings`` / ``inputs`` and summary.json as it ends."""
+    prep = prepare(cfg, out, log, timings, inputs)
     epochs = cfg.policy_train.epochs
     rows: list[dict] = []
     for head in HEADS:
         t0 = _stage(log, f"{head} policy ({len(cfg.seeds)} seeds trained together)")
-        if f"policy_{head}" in inputs:  # made by an earlier run: from the same inputs only
-            check_unchanged(f"policy_{head}", inputs, _policy_inputs(out, prep))
+        folders = [policy_dir(out, head, s) for s in cfg.seeds]
+        current = _policy_inputs(out, prep)
+        if any(any((f / "checkpoints").glob("[0-9]*")) or (f / "episodes.jsonl").exists()
+               for f in folders):  # made or begun by an earlier run: from the same inputs only
+            reuse_stage(f"policy_{head}", inputs, current)
+        record_stage(out, f"policy_{head}", None, current, timings, inputs)
         head_rows = train_and_evaluate(
             cfg, prep, head, cfg.seeds, epochs, cfg.policy_train.eval_every or epochs,
-            cfg.noise_levels, [policy_dir(out, head, s) for s in cfg.seeds], log=log)
+            cfg.noise_levels, folders, log=log,
+            checkpoint_every=cfg.policy_train.checkpoint_every)
         # every evaluated epoch of every seed: the head's epoch curves
         ResultsDir(out / f"policy_{head}").write_table(S.EPISODES_TABLE.name, head_rows)
         rows += [r for r in head_rows if r[S.EPOCH] == epochs]
-        if f"policy_{head}_s" not in timings:  # the time of the run that did the stage
-            timings[f"policy_{head}_s"] = time.perf_counter() - t0
-            inputs[f"policy_{head}"] = _policy_inputs(out, prep)
+        record_stage(out, f"policy_{head}", time.perf_counter() - t0, current, timings, inputs)
         keep_rollouts(cfg, prep, head, out, log)
     agg = aggregate(rows, by=(S.HEAD, S.NOISE, S.BACKEND, S.REAL_ROBOT))
     ev = ResultsDir(out / "eval")
@@ -195,10 +218,8 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     ax = comparison_bars(agg, seeds=len(cfg.seeds))
     savefig(ax.figure, ev.figure_path("comparison"), dpi=120)
     pyplot().close(ax.figure)
-    root.write_summary({**timings, "total_s": sum(timings.values()),  # each stage's own run
-                        "inputs": inputs})
-    log("\n" + format_comparison(agg, len(cfg.seeds)))
-    log(format_cover(json.loads((out / "vae_cover.json").read_text())))
+    ResultsDir(out).write_summary({**timings, "total_s": sum(timings.values()),  # each stage's
+                                   "inputs": inputs})  # own run
     return agg
 
 
@@ -291,6 +312,30 @@ def stage_inputs(out: Path) -> dict[str, dict[str, str]]:
 def _policy_inputs(out: Path, prep: Prepared) -> dict[str, str]:
     """The input hashes of a policy stage: the VAE checkpoint it decodes with, the demos."""
     return input_hashes([latest_checkpoint(prep.vae_dir), *demo_files(out / "demos")], out)
+
+
+def record_stage(out: Path, stage: str, seconds: float | None, current: dict[str, str],
+                 timings: dict, inputs: dict) -> None:
+    """Record in summary.json that ``stage`` is made (or begun: ``seconds`` None) from the inputs
+    ``current`` ({name: sha256}, ``input_hashes``), so a run interrupted after it can check them
+    (``reuse_stage``); a stage's time (``<stage>_s``) is that of the first run that finished it.
+    Updates ``timings`` and ``inputs`` in place."""
+    inputs[stage] = {**inputs.get(stage, {}), **current}
+    if seconds is not None:
+        timings.setdefault(f"{stage}_s", seconds)
+    ResultsDir(out).write_summary({**timings, "inputs": inputs})
+
+
+def reuse_stage(stage: str, recorded: dict[str, dict[str, str]], current: dict[str, str]) -> None:
+    """Before a stage's output in a results folder is reused or resumed: ValueError unless the
+    inputs it was made from were recorded (``record_stage``: a stage whose output no run of
+    this folder recorded is a foreign file or an older dexjax's, and cannot be trusted) and are
+    unchanged (``check_unchanged``)."""
+    if stage not in recorded:
+        raise ValueError(f"stage {stage}: its output is in the folder but the inputs it was made "
+                         "from were never recorded (summary.json \"inputs\"); use a new --out "
+                         "folder, or delete the stage's output to make it again")
+    check_unchanged(stage, recorded, current)
 
 
 def check_unchanged(stage: str, recorded: dict[str, dict[str, str]], current: dict[str, str]

@@ -138,6 +138,8 @@ class ScalePreset:
         vae_batch: VAE windows per step.
         demos: simulated demos made (then validated).
         epochs: policy training epochs. batch: policy windows per step.
+        checkpoint_every: epochs between the policies' checkpoints (and at the end): an
+            interrupted policy stage resumes from the last one.
         episodes: closed-loop episodes per head and noise level.
         width: the policy's token width E (feed-forward 4 E).
         backend: the evaluation's simulator ("c" or "mjx").
@@ -150,6 +152,7 @@ class ScalePreset:
     demos: int
     epochs: int
     batch: int
+    checkpoint_every: int
     episodes: int
     width: int
     backend: str
@@ -157,15 +160,17 @@ class ScalePreset:
 
 PRESETS: dict[str, ScalePreset] = {
     "tiny": ScalePreset(prior_sequences=24, vae_steps=300, vae_hidden=64, vae_batch=256, demos=6,
-                        epochs=20, batch=64, episodes=8, width=64, backend="c"),
+                        epochs=20, batch=64, checkpoint_every=10, episodes=8, width=64,
+                        backend="c"),
     # three training seeds per head within 15 minutes of a 2-core CPU: 20 epochs (one seed
     # took 60) and 12 episodes per seed and noise level (36 per condition; one seed had 32);
     # docs/results.md, "The quickstart"
     "default": ScalePreset(prior_sequences=200, vae_steps=3000, vae_hidden=64, vae_batch=256,
-                           demos=20, epochs=20, batch=128, episodes=12, width=128, backend="c"),
+                           demos=20, epochs=20, batch=128, checkpoint_every=5, episodes=12,
+                           width=128, backend="c"),
     "paper": ScalePreset(prior_sequences=20000, vae_steps=30000, vae_hidden=256, vae_batch=2048,
-                         demos=20, epochs=1200, batch=256, episodes=256, width=256,
-                         backend="mjx"),
+                         demos=20, epochs=1200, batch=256, checkpoint_every=50, episodes=256,
+                         width=256, backend="mjx"),
 }
 """The quickstart's scales (``quickstart_config``): "tiny" a smoke run, "default" a 2-core CPU,
 "paper" the paper's sizes on one GPU."""
@@ -193,7 +198,7 @@ def quickstart_config(scale: str = "default", **changes) -> QuickstartConfig:
                                       log_every=100),
         demos=dataclasses.replace(base.demos, num=p.demos),
         policy_train=dataclasses.replace(base.policy_train, policy=pol, epochs=p.epochs,
-                                         batch_size=p.batch,
+                                         batch_size=p.batch, checkpoint_every=p.checkpoint_every,
                                          eval_every=p.epochs // 2 if scale == "tiny" else 0),
         eval=dataclasses.replace(base.eval, episodes=p.episodes, keep_rollouts=4,
                                  backend=p.backend),

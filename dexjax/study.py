@@ -251,14 +251,15 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
                        epochs: int, eval_every: int, noise_levels: Sequence[float],
                        outs: Sequence[Path], demos: list | None = None,
                        log: Callable[[str], None] = print, diagnostics: bool = False,
-                       **columns) -> list[dict]:
+                       checkpoint_every: int = 0, **columns) -> list[dict]:
     """Behaviour-cloning runs of ``head``, one per seed, trained together (seeds vmapped:
     dexjax.train.policy_loop.train_policies), with closed-loop evaluations every ``eval_every``
     epochs (and at the end) of every seed at every noise level in one program
     (dexjax.evaluate.study.StudyEvaluator); returns every episode row with ``epoch``,
     ``epoch_unit``, ``steps``, ``samples``, ``head``, ``train_seed`` and ``columns`` added.
 
-    Seed ``seeds[i]`` checkpoints into ``outs[i]`` (at every evaluation) and its rows go to
+    Seed ``seeds[i]`` checkpoints into ``outs[i]`` (every ``checkpoint_every`` epochs; 0: at
+    every evaluation) and its rows go to
     ``outs[i]/episodes.jsonl`` after every evaluation, so an interrupted run resumes with both;
     seeds already trained and evaluated there are not trained again. ``demos``: the demos to
     train on (default: all of ``prep``'s); with ``diagnostics`` the held-out ones (the rest of
@@ -268,7 +269,7 @@ def train_and_evaluate(cfg: QuickstartConfig, prep: Prepared, head: str, seeds: 
         raise ValueError(f"{len(outs)} output folders for {len(seeds)} seeds; expected one each")
     demos = prep.demos if demos is None else demos
     tcfg = policy_train_config(cfg, head, seeds[0], epochs=epochs, eval_every=eval_every,
-                               checkpoint_every=eval_every)
+                               checkpoint_every=checkpoint_every or eval_every)
     windows = sum(d.num_frames for d in demos)
     at = lambda epoch: progress_columns(tcfg, epoch, windows, len(demos))
     extra = {S.HEAD: head, **columns}

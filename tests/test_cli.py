@@ -103,6 +103,8 @@ def test_a_trained_policy_folder_holds_its_task(entry, demos, tmp_path, monkeypa
     monkeypatch.setattr(study, "train_policies", train_seeds)
     monkeypatch.setattr(pipeline, "prepare", lambda cfg, out, log, timings, inputs: prep)
     cfg = presets.quickstart_config("tiny")
+    (tmp_path / "vae" / "checkpoints" / "1").mkdir(parents=True)  # the inputs the policy stage
+    demos_folder(tmp_path / "qs" / "demos", task.goal_pos)  # hashes before it trains (issue 26)
     with pytest.raises(Stop):
         if entry == "run_quickstart":
             pipeline.run_quickstart(cfg, tmp_path / "qs", log=lambda s: None)
