@@ -6,7 +6,7 @@ and evaluate trained policies (`dexjax quickstart` runs the whole method).
 ``register(subparsers)``, which adds its parser and sets ``func`` to a function of the parsed args.
 An error is printed as one line, ``dexjax: error: ...``, with exit code 2 for a bad command line
 (dexjax.configs.UsageError, argparse's errors) and 1 for a failed run; ``dexjax --debug ...``
-shows its traceback instead."""
+shows its traceback instead. Ctrl-C prints one line too, and exits with 130."""
 
 from __future__ import annotations
 
@@ -79,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     enable_compile_cache()
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:  # Ctrl-C: no traceback; every results folder resumes
+        if args.debug:
+            raise
+        print(f"dexjax: interrupted; resume with the same command (`dexjax {args.command} ...`)",
+              file=sys.stderr)
+        return 130
     except Exception as e:
         if args.debug:
             raise

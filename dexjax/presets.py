@@ -6,6 +6,7 @@ start from them.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from dexjax.configs import get_path, replace_paths
@@ -115,6 +116,10 @@ class QuickstartConfig:
             raise ValueError(f"method is {self.method!r}; expected one of {METHODS}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise ValueError(f"seeds is {self.seeds}; expected distinct ints >= 0")
+        if not self.noise_levels or not all(math.isfinite(n) and n >= 0
+                                            for n in self.noise_levels):
+            raise ValueError(f"noise_levels is {self.noise_levels}; expected finite factors "
+                             ">= 0")
         if self.vae.chunk_len != self.policy_train.policy.chunk_len:
             raise ValueError(f"vae.chunk_len = {self.vae.chunk_len} but policy chunk_len = "
                              f"{self.policy_train.policy.chunk_len}: the policy decodes VAE chunks")

@@ -387,3 +387,74 @@ def test_evaluate_refuses_a_second_writer(demos, tmp_path, capsys):
                             "--demos", demos[0], "--out", tmp_path / "ev"], capsys)
     assert code == 1 and len(err) == 1 and "is being written by another dexjax process" in err[0]
     assert sorted(p.name for p in (tmp_path / "ev").iterdir()) == [".dexjax.lock"]
+
+
+def test_ctrl_c_is_one_line_and_exit_130(tmp_path, monkeypatch, capsys):
+    """M1: Ctrl-C (KeyboardInterrupt) in a command prints one line saying how to resume, no
+    traceback, and exits with 130."""
+    def interrupted(cfg, out, log=print):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "run_quickstart", interrupted)
+    code, _, err = run(["quickstart", "--scale", "tiny", "--out", tmp_path / "q"], capsys)
+    assert code == 130 and err == ["dexjax: interrupted; resume with the same command "
+                                   "(`dexjax quickstart ...`)"]
+
+
+class StoppedReceiver:
+    """A glove receiver whose stream the user stops with Ctrl-C before any datagram."""
+
+    def __init__(self, cfg):
+        from dexjax.acquisition.glove_stream import PacketStats
+
+        self.stats = PacketStats()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def samples(self, max_samples=None, timeout_s=None):
+        raise KeyboardInterrupt
+        yield
+
+
+def test_listen_glove_stopped_by_ctrl_c_prints_its_stats(tmp_path, monkeypatch, capsys):
+    """M1: Ctrl-C, how a user stops `record --listen-glove`, ends it with the stats line and the
+    file written (exit 130), no traceback."""
+    from dexjax.acquisition import glove_stream
+
+    monkeypatch.setattr(glove_stream, "GloveReceiver", StoppedReceiver)
+    code, out, err = run(["record", "--listen-glove", tmp_path / "g.jsonl"], capsys)
+    assert code == 130 and err == ["stopped by Ctrl-C"]
+    assert f"wrote {tmp_path / 'g.jsonl'}: 0 samples" in out and '"accepted": 0' in out
+    assert (tmp_path / "g.jsonl").is_file()
+
+
+def test_listen_glove_refuses_an_existing_recording(tmp_path, monkeypatch, capsys):
+    """M9: `record --listen-glove FILE` never empties an existing FILE: refused in one line
+    before listening, unless --overwrite."""
+    from dexjax.acquisition import glove_stream
+
+    monkeypatch.setattr(glove_stream, "GloveReceiver", StoppedReceiver)
+    path = tmp_path / "g.jsonl"
+    path.write_text("the old recording\n")
+    code, out, err = run(["record", "--listen-glove", path], capsys)
+    assert code == 2 and len(err) == 1 and "the file exists" in err[0] and "--overwrite" in err[0]
+    assert path.read_text() == "the old recording\n" and "listening" not in out
+    assert run(["record", "--listen-glove", path, "--overwrite"], capsys)[0] == 130
+    assert path.read_text() != "the old recording\n"
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--noise-levels", "-1"], ["noise_levels is (-1.0,)", "finite factors >= 0"]),
+    (["--noise-levels", "0", "nan"], ["noise_levels is (0.0, nan)", "finite factors >= 0"]),
+    (["--seeds", "-1"], ["seeds is (-1,)", "ints >= 0"]),
+])
+def test_quickstart_checks_its_settings_before_any_work(flags, words, tmp_path, capsys):
+    """M6 (in part): a negative or NaN noise level, a negative seed, refused in one line before
+    the results folder exists (so no bad value ever sits in its config.json)."""
+    code, _, err = run(["quickstart", "--scale", "tiny", *flags, "--out", tmp_path / "q"], capsys)
+    assert code == 2 and len(err) == 1 and all(w in err[0] for w in words), err
+    assert not (tmp_path / "q").exists()

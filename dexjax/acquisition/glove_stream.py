@@ -212,12 +212,32 @@ class GloveReceiver:
 
 def record_udp(path: str | Path, cfg: GloveConfig = GloveConfig(), duration_s: float = 60.0,
                max_samples: int | None = None) -> PacketStats:
-    """Listen on ``cfg.port`` and append every accepted sample to ``path`` (.jsonl)."""
+    """Listen on ``cfg.port`` and append every accepted sample to ``path`` (.jsonl).
+
+    Raises:
+        RecordingStopped: Ctrl-C, which is how a user stops a recording: ``path`` holds every
+            sample accepted until then (closed as after ``duration_s``), and its ``stats``.
+    """
     with GloveReceiver(cfg) as rx, RecordingWriter(path, {"side": cfg.side,
                                                           "port": cfg.port}) as w:
-        for s in rx.samples(max_samples=max_samples, timeout_s=duration_s):
-            w.write(s)
-        return rx.stats
+        try:
+            for s in rx.samples(max_samples=max_samples, timeout_s=duration_s):
+                w.write(s)
+        except KeyboardInterrupt:
+            stopped = True
+        else:
+            stopped = False
+    if stopped:
+        raise RecordingStopped(rx.stats)
+    return rx.stats
+
+
+class RecordingStopped(KeyboardInterrupt):
+    """Ctrl-C during ``record_udp``; ``stats``: the PacketStats of the recording written."""
+
+    def __init__(self, stats: PacketStats):
+        super().__init__("recording stopped by Ctrl-C")
+        self.stats = stats
 
 
 def replay_udp(rec: GloveRecording, host: str = "127.0.0.1", port: int = 14043,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from dexjax.commands import add_config_flags, existing_path, output_file, output_folder
@@ -36,6 +37,8 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int, default=14043, help="UDP port for --listen-glove")
     p.add_argument("--host", default="127.0.0.1", help="address to bind for --listen-glove")
     p.add_argument("--seconds", type=float, default=60.0, help="duration of --listen-glove")
+    p.add_argument("--overwrite", action="store_true",
+                   help="let --listen-glove replace an existing file (default: refused)")
     p.add_argument("--make-synthetic", metavar="DIR", type=output_folder,
                    help="write a synthetic recording to DIR")
     p.add_argument("--frames", type=int, default=100, help="frames of --make-synthetic")
@@ -69,12 +72,19 @@ def _listen(args) -> int:
     from dexjax.acquisition import glove_packet as gp
     from dexjax.acquisition import glove_stream as gs
 
+    if Path(args.listen_glove).exists() and not args.overwrite:
+        raise UsageError(f"--listen-glove {args.listen_glove}: the file exists; expected a new "
+                         "file (or --overwrite to replace that recording)")
     cfg = gp.GloveConfig(host=args.host, port=args.port)
     print(f"listening on {args.host}:{args.port} for {args.seconds:g} s ...")
-    stats = gs.record_udp(args.listen_glove, cfg, duration_s=args.seconds)
+    try:
+        stats, code = gs.record_udp(args.listen_glove, cfg, duration_s=args.seconds), 0
+    except gs.RecordingStopped as stop:  # Ctrl-C: how a user ends a recording
+        stats, code = stop.stats, 130
+        print("stopped by Ctrl-C", file=sys.stderr)
     print(json.dumps(stats.__dict__))
     print(f"wrote {args.listen_glove}: {stats.accepted} samples")
-    return 0
+    return code
 
 
 def _synthetic(args) -> int:
