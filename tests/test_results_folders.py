@@ -221,7 +221,7 @@ def curves(out, head):
     return read_csv(out / f"policy_{head}" / "tables" / "episodes.csv")
 
 
-@pytest.mark.slow  # 3-4 s on a 2-core CPU with one seed, ~6 s with three (orbax, jit)
+@pytest.mark.slow  # 2-4 s per case on a shared 2-core CPU (orbax saves, jit compiles)
 @pytest.mark.parametrize("seeds", [(0,), (0, 1, 2)])
 def test_quickstart_interrupted_in_the_policy_stage_resumes_from_its_last_checkpoint(
         stages, policies, tmp_path, seeds):
