@@ -37,10 +37,10 @@ CANDIDATES: dict[str, list[str]] = {
     "latent_reg": ["--base.policy-train.latent-reg", "0.01"],
     # z decoded with one posterior std of noise in training: a flatter minimum in z
     "latent_noise": ["--base.policy-train.latent-noise", "1.0"],
-    # a smoother latent: the VAE's KL weight 1e-2 (the default 1e-3) after a 1,000-step ramp, so
+    # a smoother latent: the VAE's KL weight 3e-3 (the default 1e-3) after a 1,000-step ramp, so
     # the posterior is wider and the decoder flatter per unit z; its own pipeline (PIPELINES),
     # guarded by its cover report (vae_cover.json)
-    "smooth_vae": ["--base.vae.gamma", "0.01", "--base.vae.kl-warmup", "1000"],
+    "smooth_vae": ["--base.vae.gamma", "0.003", "--base.vae.kl-warmup", "1000"],
     # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
     "act_recipe": ["--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
                    "--base.policy-train.lr", str(ACT_RECIPE["lr"])],
