@@ -119,13 +119,16 @@ def study_record(cfg: Any, methods: Sequence[str], study: str) -> dict:
 def check_study_folder(out: Path, record: dict) -> None:
     """UsageError in one line when ``out`` holds a study made with other settings than
     ``record`` (another method, epoch unit, candidate...), naming the first differences;
-    nothing is written then. A new folder, or one of the same settings (a resume), passes."""
+    nothing is written then. A new folder, or one of the same settings (a resume), passes. The
+    base fields the study sets itself (STUDY_FIELDS) are not compared: the study's own flags,
+    which are, decide them."""
     path = Path(out) / "config.json"
     if not path.exists():
         return
     before = {k: v for k, v in json.loads(path.read_text()).items() if k != "created"}
     now = json.loads(json.dumps(record, default=str))
-    diff = config_differences(before, now)
+    diff = [d for d in config_differences(before, now)
+            if not any(d.startswith(f"base.{f}:") for f in STUDY_FIELDS)]
     if diff:
         raise UsageError(f"{out} holds a study made with other settings ({'; '.join(diff[:3])}"
                          f"{'; ...' if len(diff) > 3 else ''}); use a new --out folder, or the "
@@ -240,6 +243,8 @@ class Diagnosed:
 
     def __call__(self, policy, epoch: int) -> list[dict]:
         out = self.evaluator(policy, epoch)
+        if all(any(r[S.EPOCH] == epoch for r in rows) for rows in self.rows):
+            return out  # measured already (see StudyEvaluator: the same seeded run)
         t0 = time.perf_counter()
         for i, seed in enumerate(self.evaluator.seeds):
             row = diagnostics_row(seed_policy(policy, i), self.vae, self.train_data,

@@ -18,6 +18,7 @@ from dexjax.evaluate.study import (
     evaluate_study,
     make_study_episodes,
 )
+import dexjax.evaluate.study as study_module
 from dexjax.models.policy import PolicyConfig
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.task import EnvConfig
@@ -82,7 +83,8 @@ def test_c_backend_gives_evaluate_c_rows_per_seed_and_noise(policies):
         assert_rows_match(rows, want, atol=1e-6)
 
 
-def test_study_evaluator_keeps_writes_and_reads_back_per_seed_rows(policies, tmp_path):
+def test_study_evaluator_keeps_writes_and_reads_back_per_seed_rows(policies, tmp_path,
+                                                                   monkeypatch):
     singles, stacked = policies
     ev = EvalConfig(episodes=2, backend="c", num_steps=4)
     paths = [tmp_path / f"s{s}" / "episodes.jsonl" for s in SEEDS]
@@ -90,7 +92,9 @@ def test_study_evaluator_keeps_writes_and_reads_back_per_seed_rows(policies, tmp
                            **{S.HEAD: "direct"})
     first = study(stacked, 1)
     study(stacked, 2)
-    again = study(stacked, 1)  # a re-evaluated epoch replaces its rows
+    with monkeypatch.context() as m:  # an epoch evaluated for every seed is not run again
+        m.setattr(study_module, "evaluate_study", lambda *a, **k: pytest.fail("evaluated"))
+        again = study(stacked, 1)
     for i, (policy, seed) in enumerate(zip(singles, SEEDS)):
         alone = EpochEvaluator(ENV, {condition_name(n): dataclasses.replace(ev, noise=n, seed=seed)
                                      for n in NOISE})(policy, 1)
@@ -102,6 +106,10 @@ def test_study_evaluator_keeps_writes_and_reads_back_per_seed_rows(policies, tmp
     back = StudyEvaluator(ENV, ev, NOISE, SEEDS, paths)
     assert [back.logs[i].rows for i in range(2)] == [study.logs[i].rows for i in range(2)]
     assert back.evaluated_epochs(0) == back.evaluated_epochs(1) == {1, 2}
+    with monkeypatch.context() as m:  # nor after a restart (a run retrained from its start)
+        m.setattr(study_module, "evaluate_study", lambda *a, **k: pytest.fail("evaluated"))
+        assert back(stacked, 2) == study(stacked, 2)
+    assert len(study(stacked, 3)[0]) == len(first[0])  # a new epoch is evaluated
     assert StudyEvaluator(ENV, ev, (0.0, 2.0), SEEDS, paths).evaluated_epochs(0) == set()
 
 

@@ -367,7 +367,12 @@ class EpochRows:
         {"<name>/<column>"} for the columns of dexjax.schema.POLICY_EVALS_TABLE.per_condition."""
         self.rows = [r for r in self.rows
                      if not (r[S.CONFIG] == name and r[S.EPOCH] == epoch)] + rows
-        agg = aggregate(rows, resamples=1000)[0]
+        return self.summary(epoch, name)
+
+    def summary(self, epoch: int, name: str) -> dict:
+        """{"<name>/<column>"} of the rows kept for condition ``name`` at ``epoch``."""
+        agg = aggregate([r for r in self.rows if r[S.CONFIG] == name and r[S.EPOCH] == epoch],
+                        resamples=1000)[0]
         return {S.condition_column(name, col): agg[col]
                 for col in S.POLICY_EVALS_TABLE.per_condition}
 

@@ -190,7 +190,10 @@ class StudyEvaluator:
     Seed i's rows (with ``epoch``, ``columns(epoch)`` and ``extra``) are kept in
     ``self.logs[i]`` (dexjax.evaluate.backends.EpochRows) and written to ``rows_paths[i]`` (a
     .jsonl file) after every call, atomically; they are read back on construction, so a resumed
-    study keeps its earlier epochs (a re-evaluated epoch replaces its old rows).
+    study keeps its earlier epochs. An epoch whose rows are already complete for every seed is
+    not evaluated again: a run retrained from its start (cut before a checkpoint came back)
+    repeats the same seeded run (dexjax.train.policy_loop: fit == make_train), so the closed
+    loop of those epochs was measured already; its recorded rows give the call's summaries.
 
     Args:
         env_cfg: the task.
@@ -230,6 +233,11 @@ class StudyEvaluator:
     def __call__(self, policy, epoch: int) -> list[dict]:
         if self.eval_cfg.backend == "c":
             self._plan = self._plan or params_plan_fn(policy)
+        if all(epoch in self.evaluated_epochs(i) for i in range(len(self.seeds))):
+            if self.log:
+                self.log(f"epoch {epoch}: evaluated already (its rows kept)")
+            return [{k: v for name in self.conditions for k, v in log.summary(epoch, name).items()}
+                    for log in self.logs]
         t0 = time.perf_counter()
         per_seed = evaluate_study(policy, self.seeds, self.env_cfg, self.eval_cfg,
                                   self.noise_levels, envs=self._envs, plan_fn=self._plan,
