@@ -144,6 +144,8 @@ class ScalePreset:
         prior_sequences: generator sequences of the prior (150 frames each).
         vae_steps: VAE optimiser steps. vae_hidden: VAE LSTM (and MLP) width.
         vae_batch: VAE windows per step.
+        vae_patience: validation passes (five per run) without a better held-out
+            reconstruction after which the VAE's training stops (0: all vae_steps).
         demos: simulated demos made (then validated).
         epochs: policy training epochs. batch: policy windows per step.
         checkpoint_every: epochs between the policies' checkpoints (and at the end): an
@@ -157,6 +159,7 @@ class ScalePreset:
     vae_steps: int
     vae_hidden: int
     vae_batch: int
+    vae_patience: int
     demos: int
     epochs: int
     batch: int
@@ -167,18 +170,20 @@ class ScalePreset:
 
 
 PRESETS: dict[str, ScalePreset] = {
-    "tiny": ScalePreset(prior_sequences=24, vae_steps=300, vae_hidden=64, vae_batch=256, demos=6,
-                        epochs=20, batch=64, checkpoint_every=10, episodes=8, width=64,
-                        backend="c"),
+    "tiny": ScalePreset(prior_sequences=24, vae_steps=300, vae_hidden=64, vae_batch=256,
+                        vae_patience=0, demos=6, epochs=20, batch=64, checkpoint_every=10,
+                        episodes=8, width=64, backend="c"),
     # three training seeds per head within 15 minutes of a 2-core CPU: 20 epochs (one seed
     # took 60) and 12 episodes per seed and noise level (36 per condition; one seed had 32);
     # docs/results.md, "The quickstart"
     "default": ScalePreset(prior_sequences=200, vae_steps=3000, vae_hidden=64, vae_batch=256,
-                           demos=20, epochs=20, batch=128, checkpoint_every=5, episodes=12,
-                           width=128, backend="c"),
+                           vae_patience=0, demos=20, epochs=20, batch=128, checkpoint_every=5,
+                           episodes=12, width=128, backend="c"),
+    # the VAE trained until 2 validations in a row (every 6,000 steps) bring no better held-out
+    # reconstruction, at most 30,000 steps
     "paper": ScalePreset(prior_sequences=20000, vae_steps=30000, vae_hidden=256, vae_batch=2048,
-                         demos=20, epochs=1200, batch=256, checkpoint_every=50, episodes=256,
-                         width=256, backend="mjx"),
+                         vae_patience=2, demos=20, epochs=1200, batch=256, checkpoint_every=50,
+                         episodes=256, width=256, backend="mjx"),
 }
 """The quickstart's scales (``quickstart_config``): "tiny" a smoke run, "default" a 2-core CPU,
 "paper" the paper's sizes on one GPU."""
@@ -203,6 +208,7 @@ def quickstart_config(scale: str = "default", **changes) -> QuickstartConfig:
         vae=dataclasses.replace(base.vae, hidden=p.vae_hidden, mlp=(p.vae_hidden,)),
         vae_train=dataclasses.replace(base.vae_train, steps=p.vae_steps, batch_size=p.vae_batch,
                                       eval_every=max(100, p.vae_steps // 5) // 100 * 100,
+                                      patience=p.vae_patience,
                                       log_every=100),
         demos=dataclasses.replace(base.demos, num=p.demos),
         policy_train=dataclasses.replace(base.policy_train, policy=pol, epochs=p.epochs,

@@ -17,9 +17,9 @@ from test_vae import TINY, write_smooth_prior
 
 from dexjax.train.checkpoint import Checkpointer
 from dexjax.train.metrics import MetricsLog, action_errors, read_jsonl
-from dexjax.train.vae_checkpoint import load_vae
+from dexjax.train.vae_checkpoint import STOPPED_EARLY, load_vae, vae_finished
 from dexjax.train.vae_config import TrainConfig
-from dexjax.train.vae_loop import train_vae
+from dexjax.train.vae_loop import stopped_improving, train_vae
 
 TCFG = TrainConfig(
     steps=40,
@@ -343,3 +343,33 @@ def test_a_finished_vae_run_again_keeps_its_timing(prior, full_run, tmp_path):
     _, metrics = train_vae(TINY, TCFG, prior, out, show_progress=False)
     assert (out / "summary.json").read_text() == before
     assert metrics["train_seconds"] == json.loads(before)["train_seconds"]
+
+
+@pytest.mark.parametrize("history, patience, stops", [
+    ([3.0, 2.0, 1.0], 1, False),         # still improving
+    ([3.0, 2.0, 2.5], 1, True),          # the last pass is worse than the best before it
+    ([3.0, 2.0, 2.5, 1.9], 2, False),    # one of the last two beats 2.0
+    ([3.0, 2.0, 2.5, 2.1], 2, True),
+    ([1.0, 0.9995], 1, True),            # 0.05% better is not 0.1% better
+    ([1.0, 0.998], 1, False),
+    ([3.0, 4.0], 2, False),              # too few passes to judge
+    ([3.0, 4.0, 5.0], 0, False),         # patience 0: never
+])
+def test_stopped_improving_cases(history, patience, stops):
+    assert stopped_improving(history, patience) is stops
+
+
+def test_patience_finishes_a_run_that_stopped_improving(prior, tmp_path):
+    """At a learning rate too small to move the weights the held-out reconstruction is flat:
+    patience 1 finishes the run at the second validation (step 20 of 40); the folder counts as
+    finished, and running it again trains no further."""
+    cfg = dataclasses.replace(TCFG, lr=1e-12, warmup_steps=0, eval_every=10, patience=1)
+    _, first = train_vae(TINY, cfg, prior, tmp_path, show_progress=False)
+    assert first["step"] == 20 and first[STOPPED_EARLY] is True
+    assert json.loads((tmp_path / "summary.json").read_text())[STOPPED_EARLY] is True
+    assert vae_finished(tmp_path, TINY, cfg)
+    _, again = train_vae(TINY, cfg, prior, tmp_path, show_progress=False)
+    assert again == json.loads((tmp_path / "summary.json").read_text())
+    assert Checkpointer(tmp_path / "checkpoints").latest_step() == 20
+    with pytest.raises(ValueError, match="TrainConfig.patience must be an int >= 0, got -1"):
+        TrainConfig(patience=-1)

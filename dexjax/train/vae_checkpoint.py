@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from dexjax import schema as S
 from dexjax.configs import from_dict, to_dict
 from dexjax.models.vae import VAEConfig, init_params
 from dexjax.results import ResultsDir
@@ -95,15 +96,27 @@ def _check_same_prior(saved: dict, data: VAEData, out_dir, prior) -> None:
                      " prior); resume with that prior or use a new --out folder")
 
 
+STOPPED_EARLY = "stopped_early"
+"""summary.json's key of a run that ``TrainConfig.patience`` ended before its last step."""
+
+
+def stopped_early_at(out_dir: str | Path) -> int | None:
+    """The step at which ``out_dir``'s run stopped improving (its summary.json), or None."""
+    path = ResultsDir(out_dir).path / "summary.json"
+    summary = json.loads(path.read_text()) if path.exists() else {}
+    return int(summary[S.STEP]) if summary.get(STOPPED_EARLY) else None
+
+
 def vae_finished(out_dir: str | Path, cfg: VAEConfig, train_cfg: TrainConfig) -> bool:
-    """True when ``out_dir`` holds the final checkpoint (step ``train_cfg.steps``) of exactly
+    """True when ``out_dir`` holds the final checkpoint (step ``train_cfg.steps``, or the step
+    at which ``train_cfg.patience`` stopped it: summary.json's ``stopped_early``) of exactly
     this config: training it again would do nothing, so its prior is not needed."""
     ckpt_dir = ResultsDir(out_dir).checkpoint_dir
     if not Path(ckpt_dir).is_dir():
         return False
     ckpt = Checkpointer(ckpt_dir, max_to_keep=train_cfg.keep_checkpoints)
     step = ckpt.latest_step()
-    if step is None or step < train_cfg.steps:
+    if step is None or (step < train_cfg.steps and step != stopped_early_at(out_dir)):
         return False
     _, meta = ckpt.read_meta(step)
     return not config_differences(meta.get("config", {}), run_config(cfg, train_cfg))

@@ -41,6 +41,9 @@ class TrainConfig:
             100% / 100%; 1 deg 95% / 95%, and 100% / 100% for seed 1), but the latent policy on
             it lifts less (2 deg: 76% / 74%; 1.5 deg: 56% / 57%; 1 deg: 42% / 52%). 2 deg is
             kept.
+        patience: stop when this many validation passes in a row (one every ``eval_every``
+            steps) bring no held-out reconstruction 0.1% below the best before them; the run
+            is then finished (0 = train all ``steps``).
         anchor_jitter_mm, anchor_jitter_deg: std of a random move (per axis, mm) and turn (per
             rotation-vector axis, deg) of each training chunk's anchor (chunk_frame "anchor"
             only; 0 = none), drawn afresh every step; the chunk statistics include it. A decoder
@@ -64,6 +67,7 @@ class TrainConfig:
     tolerances: Tolerances | None = Tolerances()
     anchor_jitter_mm: float = 0.0
     anchor_jitter_deg: float = 0.0
+    patience: int = 0
 
     @property
     def anchor_jitter(self) -> tuple[float, float]:
@@ -75,6 +79,9 @@ class TrainConfig:
             self, "steps", "batch_size", "stride", "log_every", "eval_every", "max_val_windows",
             "keep_checkpoints",
         )
+        if not isinstance(self.patience, int) or isinstance(self.patience, bool) \
+                or self.patience < 0:
+            raise ValueError(f"TrainConfig.patience must be an int >= 0, got {self.patience!r}")
         if not isinstance(self.warmup_steps, int) or not 0 <= self.warmup_steps < self.steps:
             raise ValueError(
                 f"TrainConfig.warmup_steps must be an int in [0, steps={self.steps}), "

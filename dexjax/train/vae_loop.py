@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -37,7 +37,14 @@ from dexjax.spaces import loss_weights
 from dexjax.train.checkpoint import Checkpointer, config_differences
 from dexjax.train.metrics import MetricsLog, action_errors
 from dexjax.train.schedule import warmup_cosine
-from dexjax.train.vae_checkpoint import TrainState, restore_state, run_config, save_state
+from dexjax.train.vae_checkpoint import (
+    STOPPED_EARLY,
+    TrainState,
+    restore_state,
+    run_config,
+    save_state,
+    stopped_early_at,
+)
 from dexjax.train.vae_config import TrainConfig
 from dexjax.train.vae_data import VAEData, chunks_at, make_data, sample_batch
 
@@ -135,6 +142,16 @@ def _run_block(cfg, train_cfg, state, data, length):
 _evaluate_jit = jax.jit(evaluate, static_argnums=1)
 
 
+def stopped_improving(history: Sequence[float], patience: int, rel_tol: float = 1e-3) -> bool:
+    """True when none of the last ``patience`` values of ``history`` (the held-out
+    reconstruction at each validation pass, in order) is below (1 - rel_tol) x the best value
+    before them; False for patience 0 or a history of at most ``patience`` values."""
+    if patience <= 0 or len(history) <= patience:
+        return False
+    best = min(history[:-patience])
+    return all(v >= best * (1.0 - rel_tol) for v in history[-patience:])
+
+
 def train_vae(
     cfg: VAEConfig,
     train_cfg: TrainConfig,
@@ -155,7 +172,10 @@ def train_vae(
         prior: a PriorDataset or its folder (``dexjax prior build``).
         out_dir: the results folder.
         stop_after: stop (after checkpointing) once this many steps are done in total; for
-            interrupted runs and tests. None = train to ``train_cfg.steps``.
+            interrupted runs and tests. None = train to ``train_cfg.steps``, or, with
+            ``train_cfg.patience``, until the held-out reconstruction stops improving
+            (``stopped_improving``): then the run is finished at that step (summary.json says
+            ``stopped_early``) and a rerun trains no further.
         show_progress: tqdm bar on/off (None: only on a terminal).
 
     Returns:
@@ -193,7 +213,9 @@ def train_vae(
             )
         log = MetricsLog(rd.path / "metrics.jsonl", resume_step=resumed)
         end = train_cfg.steps if stop_after is None else min(stop_after, train_cfg.steps)
+        stopped = resumed is not None and resumed == stopped_early_at(out_dir)
         step = int(state.step)
+        end = step if stopped else end
         t0 = time.perf_counter()
         val: dict = {}
         bar = progress(
@@ -220,19 +242,25 @@ def train_vae(
                     row.update(val)
                     save_state(ckpt, state, data, config)
                 log.write(row)
+                stopped = S.VAL_RECON in row and stopped_improving(
+                    [r[S.VAL_RECON] for r in log.rows() if S.VAL_RECON in r], train_cfg.patience)
                 bar.update(nxt - bar.n)
                 bar.set_postfix(
                     loss=f"{row[S.LOSS]:.4f}",
                     **({"val_rad": f"{val[S.VAL_JOINT_RAD]:.4f}"} if val else {}),
                 )
+                if stopped:
+                    break
         if not val:
             val = {k: float(v) for k, v in _evaluate_jit(state.params, cfg, data).items()}
-        metrics = {S.STEP: step, "train_seconds": time.perf_counter() - t0, **val}
+        metrics = {S.STEP: step, "train_seconds": time.perf_counter() - t0, **val,
+                   **({STOPPED_EARLY: True} if stopped else {})}
         summary = rd.path / "summary.json"
-        if resumed is not None and resumed >= train_cfg.steps and summary.exists():
+        if resumed is not None and (resumed >= train_cfg.steps or resumed == step and stopped) \
+                and summary.exists():
             # finished before: the summary (its train_seconds) stays that of the run that trained
             return state.params, json.loads(summary.read_text())
-        if step >= train_cfg.steps:
+        if step >= train_cfg.steps or stopped:
             write_csv(rd.table_path(S.VAE_METRICS_TABLE.name), log.rows())
             rd.write_summary(metrics)
         return state.params, metrics
