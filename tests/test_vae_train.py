@@ -17,7 +17,13 @@ from test_vae import TINY, write_smooth_prior
 
 from dexjax.train.checkpoint import Checkpointer
 from dexjax.train.metrics import MetricsLog, action_errors, read_jsonl
-from dexjax.train.vae_checkpoint import STOPPED_EARLY, load_vae, vae_finished
+from dexjax.train.vae_checkpoint import (
+    STOPPED_EARLY,
+    load_vae,
+    run_config,
+    saved_run_config,
+    vae_finished,
+)
 from dexjax.train.vae_config import TrainConfig
 from dexjax.train.vae_loop import stopped_improving, train_vae
 
@@ -373,3 +379,13 @@ def test_patience_finishes_a_run_that_stopped_improving(prior, tmp_path):
     assert Checkpointer(tmp_path / "checkpoints").latest_step() == 20
     with pytest.raises(ValueError, match="TrainConfig.patience must be an int >= 0, got -1"):
         TrainConfig(patience=-1)
+
+
+def test_a_checkpoint_saved_before_a_field_existed_compares_as_its_default():
+    """A meta config without ``patience`` (checkpoints older than the field) is the run config
+    of patience 0, the old behaviour; any other saved value still differs."""
+    cfg = dataclasses.replace(TCFG, patience=0)
+    meta = {"config": json.loads(json.dumps(run_config(TINY, cfg)))}
+    del meta["config"]["train"]["patience"]
+    assert saved_run_config(meta) == run_config(TINY, cfg)
+    assert saved_run_config(meta) != run_config(TINY, dataclasses.replace(cfg, patience=2))

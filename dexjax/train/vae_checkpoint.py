@@ -44,6 +44,15 @@ def run_config(cfg: VAEConfig, train_cfg: TrainConfig) -> dict:
     return {"vae": to_dict(cfg), "train": to_dict(train_cfg)}
 
 
+def saved_run_config(meta: dict) -> dict:
+    """The run config a checkpoint's ``meta`` keeps, rebuilt through the configs, so a
+    checkpoint saved before a config field existed compares as that field's default."""
+    saved = meta.get("config", {})
+    if not {"vae", "train"} <= set(saved):
+        return saved
+    return run_config(from_dict(VAEConfig, saved["vae"]), from_dict(TrainConfig, saved["train"]))
+
+
 def _extra(state: TrainState, data: VAEData) -> dict:
     """What a checkpoint keeps beside params and optimiser: step, key and the normalisation."""
     return {"step": state.step, "key": state.key, "mean": data.mean, "std": data.std,
@@ -119,7 +128,7 @@ def vae_finished(out_dir: str | Path, cfg: VAEConfig, train_cfg: TrainConfig) ->
     if step is None or (step < train_cfg.steps and step != stopped_early_at(out_dir)):
         return False
     _, meta = ckpt.read_meta(step)
-    return not config_differences(meta.get("config", {}), run_config(cfg, train_cfg))
+    return not config_differences(saved_run_config(meta), run_config(cfg, train_cfg))
 
 
 class TrainedVAE(NamedTuple):

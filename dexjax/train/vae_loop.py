@@ -43,6 +43,7 @@ from dexjax.train.vae_checkpoint import (
     restore_state,
     run_config,
     save_state,
+    saved_run_config,
     stopped_early_at,
 )
 from dexjax.train.vae_config import TrainConfig
@@ -195,7 +196,7 @@ def train_vae(
         resumed = ckpt.latest_step()
         if resumed is not None:
             _, meta = ckpt.read_meta(resumed)
-            diff = config_differences(meta.get("config", {}), config)
+            diff = config_differences(saved_run_config(meta), config)
             if diff:
                 raise ValueError(
                     f"{out_dir} holds a VAE run with another config ({'; '.join(diff)}); use a new "
