@@ -8,7 +8,10 @@
 # A job cut by the budget resumes in the next call from what RES holds (episodes.jsonl and the
 # checkpoints of each policy).
 #
-# Usage: [STUDY_ARGS=...] [CANDIDATES="constant ema ..."] [JOBS=3] [AGGREGATE=1] \
+# SHARDS="0" trains the latent heads alone (shard 0 of 2): for candidates whose options the
+# direct head does not read (latent_reg, latent_noise, smooth_vae: tests/test_latent_terms.py),
+# the direct head of the "constant" study is the same run.
+# Usage: [STUDY_ARGS=...] [CANDIDATES="constant ema ..."] [JOBS=3] [AGGREGATE=1] [SHARDS="0 1"] \
 #          bash experiments/candidates_gpu.sh RES PIPELINE [BUDGET_S]
 # PIPELINE/<method>/ must be prepared (noise_robustness.py --prepare-only, any machine), and
 # PIPELINE_<suffix>/default/ for a candidate that changes the VAE (candidates.py PIPELINES).
@@ -42,7 +45,7 @@ job() {  # one head of candidate $1 (shard $2 of 2), within the budget left
 export -f job flags pipe left
 export res pipeline study_args end
 echo "== train $(date -u +%T), $jobs jobs at a time"
-for name in $names; do for i in 0 1; do echo "$name $i"; done; done |
+for name in $names; do for i in ${SHARDS:-0 1}; do echo "$name $i"; done; done |
   xargs -P "$jobs" -L 1 bash -c 'job "$0" "$1"'
 if [ "${AGGREGATE:-1}" = 1 ]; then
   echo "== aggregate $(date -u +%T)"
