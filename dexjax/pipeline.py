@@ -29,7 +29,7 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.analysis.plots import comparison_bars, pyplot
-from dexjax.configs import to_dict
+from dexjax.configs import from_dict, to_dict
 from dexjax.data.containers import HandMotion, save
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import evaluate_policy
@@ -170,6 +170,8 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     per head and noise level, seed-level intervals over ``cfg.seeds``: dexjax.stats)."""
     out = Path(out_dir)
     recorded = recorded_config(out)
+    if recorded is not None:  # a field added since compares as its default
+        recorded = as_json(from_dict(QuickstartConfig, recorded))
     if recorded is not None and recorded != as_json(cfg):
         diff = config_differences(recorded, as_json(cfg))
         raise ValueError(f"{out} holds a quickstart run with other settings ({'; '.join(diff[:4])}"

@@ -21,7 +21,7 @@ from typing import Any
 import jax
 
 from dexjax import schema as S
-from dexjax.configs import UsageError, save_json, to_dict
+from dexjax.configs import UsageError, from_dict, save_json, to_dict
 from dexjax.evaluate.backends import read_rows, write_rows
 from dexjax.evaluate.study import StudyEvaluator, seed_policy
 from dexjax.presets import QuickstartConfig, check_method_flags, method_settings
@@ -126,6 +126,8 @@ def check_study_folder(out: Path, record: dict) -> None:
     if not path.exists():
         return
     before = {k: v for k, v in json.loads(path.read_text()).items() if k != "created"}
+    if "base" in before:  # a field added since compares as its default
+        before["base"] = as_json(from_dict(QuickstartConfig, before["base"]))
     now = json.loads(json.dumps(record, default=str))
     diff = [d for d in config_differences(before, now)
             if not any(d.startswith(f"base.{f}:") for f in STUDY_FIELDS)]
