@@ -162,3 +162,19 @@ def test_every_candidate_reaches_both_heads(name, fake_study, tmp_path):
             for part in path[1:] if path[0] == "policy_train" else path:
                 obj = getattr(obj, part)
             assert str(obj) == value or float(obj) == float(value), (flag, obj)
+
+
+def test_a_study_folder_recorded_before_a_field_existed_resumes(fake_study, tmp_path):
+    """A config.json without a field added since (here vae_train.patience) resumes as that
+    field's default; a recorded value other than the requested one is still refused."""
+    out = tmp_path / "R"
+    noise_robustness.main(["--scale", "tiny", "--out", str(out)])
+    path = out / "config.json"
+    record = json.loads(path.read_text())
+    del record["base"]["vae_train"]["patience"]
+    path.write_text(json.dumps(record))
+    noise_robustness.main(["--scale", "tiny", "--out", str(out)])
+    record["base"]["vae_train"]["patience"] = 3
+    path.write_text(json.dumps(record))
+    with pytest.raises(SystemExit):
+        noise_robustness.main(["--scale", "tiny", "--out", str(out)])
