@@ -142,3 +142,20 @@ def test_noise_levels_by_level_and_bad_keys():
         "noise0": 0.0, "noise0.5": 0.5, "noise1": 1.0}
     with pytest.raises(ValueError, match="'clean'.*expected 'noise<level>'"):
         study_view.noise_levels({"clean": 0})
+
+
+def test_answer_markdown_rows_hold_the_summary_values():
+    from dexjax.analysis import study_view
+
+    rate = lambda d, s: {"final_dist_m": {"mean": d}, "success": {"rate": s}}
+    summary = {**SUMMARY, "rates": {h: {n: {e: rate(0.01 * k + 0.001 * int(e), 0.25 * k)
+                                            for e in ("5", "10")}
+                                        for n in ("noise0", "noise1")}
+                                    for k, h in ((1, "latent"), (2, "direct"))}}
+    lines = study_view.answer_markdown(summary).splitlines()
+    assert len(lines) == 4 and [ln.split(" | ")[0] for ln in lines[2:]] == ["| 5", "| 10"]
+    cells = lines[3].split(" | ")  # epoch 10: latent 2.0 cm, 25%; direct 3.0 cm, 50%
+    assert cells[1] == "2.0 / 2.0 (25%)" and cells[2] == "3.0 / 3.0 (50%)"
+    assert cells[3] == "+25 [+10, +40]"
+    assert cells[4] == "2.0 [1.0, 3.0] / 4.0 [3.0, 6.0] / -2.0 [-3.0, -1.0]"
+    assert cells[5] == "latent |"  # with noise, only the latent head reached accuracy (at 10)

@@ -293,3 +293,41 @@ def stability_table(summaries: Mapping[str, Mapping[str, Any]]) -> pd.DataFrame:
                          for method, s in summaries.items()
                          for head, by_noise in s["stability"].items()
                          for key, level in noise_levels(by_noise).items()])
+
+
+def _ci_cell(x: Mapping[str, Any] | None, scale: float, fmt: str) -> str:
+    """'mean [lo, hi]' of a summary interval scaled by ``scale`` ('-' when absent)."""
+    if not x:
+        return "-"
+    return (f"{scale * x['mean']:{fmt}} [{scale * x['lo']:{fmt}}, "
+            f"{scale * x['hi']:{fmt}}]")
+
+
+def answer_markdown(summary: Mapping[str, Any], clean: str = "noise0",
+                    noisy: str = "noise1") -> str:
+    """One method's study as the markdown table of docs/results.md, a row per evaluated epoch:
+    each head's final distance (cm, clean / noisy) and noisy success, the reduction
+    1 - latent/direct with noise (%, seed-level 95%), each head's noise-induced increase and
+    their difference (cm, paired), and whether each head is within 10% of the best error
+    (epochs to accuracy)."""
+    heads = _heads(summary)
+    rates, inc = summary["rates"], summary["noise_increase"]
+    eta = {h: (summary["epochs_to_accuracy"][noisy][h] or {}).get(S.EPOCH) for h in heads}
+    head_cols = " | ".join(f"{h}: cm clean / noisy (success)" for h in heads)
+    lines = [f"| epoch | {head_cols} | reduction with noise (%) | noise increase (cm): "
+             f"{' / '.join(heads)} / difference | accuracy reached |",
+             "|" + "---|" * (len(heads) + 4)]
+    for e in sorted(summary["reduction"][noisy], key=int):
+        cells = []
+        for h in heads:
+            c, n = rates[h][clean][e], rates[h][noisy][e]
+            cells.append(f"{100 * c['final_dist_m']['mean']:.1f} / "
+                         f"{100 * n['final_dist_m']['mean']:.1f} "
+                         f"({100 * n['success']['rate']:.0f}%)")
+        increase = " / ".join(_ci_cell(inc[k].get(e), 100, ".1f")
+                              for k in (*heads, f"{heads[0]}_minus_{heads[1]}"))
+        accurate = ", ".join(h for h in heads if eta[h] is not None and int(e) >= eta[h]) or "-"
+        lines.append(f"| {e} | {' | '.join(cells)} | "
+                     f"{_ci_cell(summary['reduction'][noisy][e], 100, '+.0f')} | {increase} | "
+                     f"{accurate} |")
+    return "\n".join(lines)
