@@ -11,6 +11,7 @@ stability metrics, the reduction at the last epoch with its seed-level interval.
     python experiments/candidates.py flags ema
     python experiments/candidates.py pipeline smooth_vae results/gpu_study/pipeline
     python experiments/candidates.py table results/candidates
+    python experiments/candidates.py latent results/act_cands results/act/constant latent_reg
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ import argparse
 import json
 from pathlib import Path
 
+from dexjax import schema as S
+from dexjax.evaluate.backends import read_rows
+from dexjax.stats import study_summary
 from dexjax.train.policy_config import ACT_RECIPE
 
 CANDIDATES: dict[str, list[str]] = {
@@ -79,6 +83,57 @@ def candidate_table(root: Path) -> str:
     return "\n".join(lines)
 
 
+def latent_rows(folder: Path, head: str) -> list[dict]:
+    """Every episode row of ``head``'s policies (all seeds) in a study folder of the default
+    method (FOLDER/default/policy_<head>_seed*/episodes.jsonl)."""
+    return [r for path in sorted((folder / "default").glob(f"policy_{head}_seed*/episodes.jsonl"))
+            for r in read_rows(path)]
+
+
+def later_epochs(latent: list[dict], epochs: list[int]) -> str:
+    """'epoch: cm (success %)' with noise, mean over every seed's episodes (equal counts, so the
+    mean of the seeds' means), for the epochs after the last of ``epochs`` that ``latent``
+    has."""
+    out = []
+    for e in sorted(e for e in {r[S.EPOCH] for r in latent} if e > max(epochs)):
+        rows = [r for r in latent if r[S.EPOCH] == e and r[S.NOISE] > 0 and not r[S.NAN]]
+        dist = sum(r[S.FINAL_DIST] for r in rows) / len(rows)
+        out.append(f"{e}: {100 * dist:.1f} ({100 * sum(r[S.SUCCESS] for r in rows) / len(rows):.0f}%)")
+    return ", ".join(out) or "-"
+
+
+def latent_only_table(root: Path, names: list[str], reference: Path) -> str:
+    """The markdown table of candidates whose options only the latent head reads (latent_reg,
+    latent_noise, smooth_vae: run with SHARDS=0, their latent heads alone): each one's latent
+    head against the direct head of the ``reference`` study ("constant"), which is the same run
+    (the direct head reads neither option, and smooth_vae's VAE has the same normalisation:
+    tests/test_latent_terms.py), over the epochs both evaluated, with noise (noise1): the
+    latent head's final distance and success per epoch, its stability over those epochs
+    (dexjax.stats.stability) and the reduction 1 - latent/direct at the last of them, paired
+    over (seed, episode) with a seed-level 95% interval. The reference's own latent head is the
+    first row."""
+    direct = latent_rows(reference, "direct")
+    lines = ["| candidate | epochs | noisy final distance (cm) | noisy success (%) | stability: "
+             "mean jump cm / points, worst after best | reduction at the last epoch, noisy | "
+             "latent head alone at later epochs: cm (success) |", "|---|---|---|---|---|---|---|"]
+    for name, folder in [(reference.name, reference), *((n, root / n) for n in names)]:
+        latent = latent_rows(folder, "latent")
+        epochs = sorted({r[S.EPOCH] for r in latent} & {r[S.EPOCH] for r in direct}
+                        & ({r[S.EPOCH] for r in latent_rows(root / names[0], "latent")}
+                           if names else set()))
+        s = study_summary([r for r in latent + direct if r[S.EPOCH] in epochs])
+        rates, last = s["rates"]["latent"]["noise1"], str(epochs[-1])
+        stab, red = s["stability"]["latent"]["noise1"], s["reduction"]["noise1"][last]
+        dist = " / ".join(f"{100 * rates[str(e)][S.FINAL_DIST]['mean']:.1f}" for e in epochs)
+        wins = " / ".join(f"{100 * rates[str(e)][S.SUCCESS]['rate']:.0f}" for e in epochs)
+        lines.append(
+            f"| {name} | {', '.join(map(str, epochs))} | {dist} | {wins} | "
+            f"{100 * stab['final_dist_jump']:.1f} / {100 * stab['success_jump']:.0f}, "
+            f"{stab['worst_after_best']:.2f}x | {100 * red['mean']:+.0f}% "
+            f"[{100 * red['lo']:+.0f}, {100 * red['hi']:+.0f}] | {later_epochs(latent, epochs)} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -89,11 +144,18 @@ def main(argv: list[str] | None = None) -> int:
     pp.add_argument("root", help="the pipeline folder of the candidates that keep the VAE")
     t = sub.add_parser("table", help="the candidate table of the study folders under DIR")
     t.add_argument("dir")
+    lat = sub.add_parser("latent", help="latent-only candidates under DIR against the direct "
+                         "head of the reference study REF")
+    lat.add_argument("dir")
+    lat.add_argument("ref")
+    lat.add_argument("names", nargs="+", choices=sorted(CANDIDATES))
     args = p.parse_args(argv)
     if args.what == "flags":
         print(" ".join(CANDIDATES[args.name]))
     elif args.what == "pipeline":
         print(f"{args.root}_{PIPELINES[args.name]}" if args.name in PIPELINES else args.root)
+    elif args.what == "latent":
+        print(latent_only_table(Path(args.dir), args.names, Path(args.ref)))
     else:
         print(candidate_table(Path(args.dir)))
     return 0
