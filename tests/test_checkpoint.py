@@ -79,3 +79,126 @@ def test_signature_and_config_differences():
     assert sig == {"['a']": [[2, 3], "float32"], "['b']": [[], "int32"]}
     diff = config_differences({"vae": {"d": 1, "n": 2}, "x": 1}, {"vae": {"d": 3, "n": 2}, "x": 1})
     assert diff == ["vae.d: checkpoint 1 != requested 3"]
+
+
+def _flip_a_byte_of_the_params(step_dir):
+    """Flip one byte in the middle of the largest data file of the saved params."""
+    f = max((p for p in (step_dir / "params").rglob("*") if p.is_file() and "/d/" in p.as_posix()),
+            key=lambda p: p.stat().st_size)
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    f.write_bytes(bytes(data))
+
+
+def _refused_by_its_checksum(load, step_dir):
+    _flip_a_byte_of_the_params(step_dir)
+    with pytest.raises(ValueError) as e:
+        load(step_dir.parent)
+    msg = str(e.value)
+    assert "\n" not in msg and f"checkpoint {step_dir} is corrupt" in msg
+    assert "differ from the checksums saved with them" in msg
+
+
+def test_corrupt_policy_checkpoint_is_refused_by_its_checksum(tmp_path):
+    """Issue 26 M2: one flipped bit in a policy's saved params is refused on load, in one line
+    naming the step folder (orbax alone reads such a byte as other numbers)."""
+    import functools
+
+    from dexjax.models.policy import PolicyConfig, init_policy
+    from dexjax.train.policy_checkpoint import TrainState, load_policy, save_policy
+    from dexjax.train.policy_config import PolicyTrainConfig
+    from dexjax.train.policy_data import Normalizer
+
+    pcfg = PolicyConfig(head="direct", past_len=3, shift=2, chunk_len=6, execute=2, d_model=8,
+                        heads=2, ff=8, enc_layers=1, dropout=0.0)
+    shapes = jax.eval_shape(functools.partial(init_policy, pcfg), jax.random.PRNGKey(0))
+    params = jax.tree.map(lambda x: jnp.full(x.shape, 0.25, x.dtype), shapes)
+    d = pcfg.object_dim
+    norm = Normalizer(jnp.zeros(25), jnp.ones(25), jnp.zeros(25), jnp.ones(25), jnp.zeros(d),
+                      jnp.ones(d))
+    state = TrainState(params, {"m": jnp.zeros(1)}, jnp.int32(0), jnp.int32(1))
+    save_policy(tmp_path / "pol", state, norm, PolicyTrainConfig(policy=pcfg, epochs=1))
+    _refused_by_its_checksum(load_policy, tmp_path / "pol" / "1")
+
+
+def test_corrupt_vae_checkpoint_is_refused_by_its_checksum(tmp_path):
+    """Issue 26 M2: as for a policy, one flipped bit in a VAE's saved params is refused."""
+    import functools
+    from types import SimpleNamespace
+
+    from dexjax.models.vae import VAEConfig, init_params
+    from dexjax.train.vae_checkpoint import TrainState, load_vae, save_state
+
+    vcfg = VAEConfig(latent_dim=2, chunk_len=6, hidden=4, mlp=())
+    shapes = jax.eval_shape(functools.partial(init_params, vcfg), jax.random.PRNGKey(0))
+    params = jax.tree.map(lambda x: jnp.full(x.shape, 0.5, x.dtype), shapes)
+    state = TrainState(jnp.int32(3), params, {"m": jnp.zeros(1)}, jax.random.PRNGKey(0))
+    data = SimpleNamespace(mean=jnp.zeros(25), std=jnp.ones(25), state_mean=jnp.zeros(25),
+                           state_std=jnp.ones(25))
+    save_state(Checkpointer(tmp_path / "vae" / "checkpoints"), state, data,
+               {"vae": {"latent_dim": 2, "chunk_len": 6, "hidden": 4, "mlp": []}})
+    _refused_by_its_checksum(load_vae, tmp_path / "vae" / "checkpoints" / "3")
+
+
+def test_a_checkpoint_without_checksums_still_loads(tmp_path):
+    """Issue 26 M2: a step saved before the checksums (no dexjax_sha256.json) loads unchecked."""
+    ck = Checkpointer(tmp_path / "ck")
+    ck.save(1, _items(scale=2.0), {"config": {}})
+    (tmp_path / "ck" / "1" / "dexjax_sha256.json").unlink()
+    got, _ = Checkpointer(tmp_path / "ck").restore({"params": None})
+    np.testing.assert_array_equal(got["params"]["dense"]["kernel"],
+                                  2 * np.arange(6).reshape(2, 3))
+
+
+def test_disk_full_while_saving_a_checkpoint_is_one_line(tmp_path, monkeypatch, capsys):
+    """Issue 26 M11: a checkpoint save that finds the disk full gives one OSError naming the
+    folder and its free space; what orbax logged on the way (a traceback per writer) is not
+    shown, and no partial step is left."""
+    import errno
+    import logging
+
+    from absl import logging as absl_logging
+
+    ck = Checkpointer(tmp_path / "ck")
+    ck.save(1, _items(), {})
+
+    def full(step, args=None):
+        (tmp_path / "ck" / f"{step}.orbax-checkpoint-tmp-123").mkdir()
+        try:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        except OSError:
+            absl_logging.error("writer failed", exc_info=True)
+            raise
+
+    orbax_save = ck._manager.save
+    monkeypatch.setattr(ck._manager, "save", full)
+    root = logging.getLogger()
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    root.addHandler(handler)
+    try:
+        with pytest.raises(OSError) as e:
+            ck.save(2, _items(), {})
+    finally:
+        root.removeHandler(handler)
+    msg = str(e.value)
+    assert e.value.errno == errno.ENOSPC and "\n" not in msg
+    assert f"checkpoint {tmp_path / 'ck'}: the disk is full while saving step 2" in msg
+    assert " MB free there" in msg
+    assert e.value.__cause__ is None and e.value.__suppress_context__
+    assert not records and "Traceback" not in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == ["1"]
+
+
+    def warns(step, args=None):  # a save that goes through shows what orbax logged
+        absl_logging.warning("orbax says")
+        orbax_save(step, args=args)
+
+    monkeypatch.setattr(ck._manager, "save", warns)
+    root.addHandler(handler)
+    try:
+        ck.save(3, _items(), {})
+    finally:
+        root.removeHandler(handler)
+    assert [r.getMessage() for r in records] == ["orbax says"]

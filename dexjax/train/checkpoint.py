@@ -4,13 +4,23 @@ A checkpoint directory holds one sub-folder per saved step. Each step stores nam
 (e.g. ``params``, ``opt_state``, ``extra`` = step, key, normalisation mean/std) and one JSON
 ``meta`` dict (the run's config and the shapes/dtypes of every saved leaf). Restoring against a
 target checks those shapes first, so a mismatched checkpoint gives a ValueError that names the
-leaves, and a corrupt one a ValueError that names the folder. ``open_run`` opens the checkpoints
-of a results folder (or the checkpoint folder itself) and checks which trainer wrote them.
+leaves, and a corrupt one a ValueError that names the folder. Each step folder also holds
+``dexjax_sha256.json``, the sha256 of every file orbax wrote there, checked before any item is
+restored: a flipped byte that orbax would read as other numbers is refused, naming the folder (a
+step saved by a dexjax before these checksums has none and loads unchecked). A save that runs
+out of disk space is one OSError naming the folder and the space left, its partial step removed.
+``open_run`` opens the checkpoints of a results folder (or the checkpoint folder itself) and
+checks which trainer wrote them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+import errno
+import json
+import logging
+import shutil
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+
+from dexjax.results import atomic_write_text, sha256_file
+
+# beside orbax's files in every step folder: {"files": {relative path: sha256}}
+CHECKSUMS = "dexjax_sha256.json"
 
 
 def tree_signature(tree: Any) -> dict[str, list]:
@@ -73,8 +88,51 @@ class Checkpointer:
             raise ValueError("Checkpointer.save: 'meta' is reserved for the JSON metadata")
         meta = {**meta, "items": {k: tree_signature(v) for k, v in items.items()}}
         args = {k: ocp.args.StandardSave(v) for k, v in items.items()}
-        self._manager.save(int(step), args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **args))
-        self._manager.wait_until_finished()
+        try:
+            with _orbax_log_held() as held:
+                self._manager.save(int(step),
+                                   args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **args))
+                self._manager.wait_until_finished()
+            held.release()
+        except Exception as e:
+            if not _disk_full(e):
+                raise
+            self._remove_partial(int(step))
+            raise OSError(errno.ENOSPC, f"checkpoint {self.directory}: the disk is full while "
+                          f"saving step {int(step)} ({_free_space(self.directory)} free there); "
+                          "free some space and run the same command again") from None
+        step_dir = self.directory / str(int(step))
+        atomic_write_text(step_dir / CHECKSUMS, json.dumps({"files": _file_hashes(step_dir)}))
+
+    def verify(self, step: int) -> None:
+        """Check the files of ``step`` against the checksums saved with them (a step without
+        checksums, of an older dexjax, passes unchecked). Raises ValueError naming the folder
+        and the first files that differ."""
+        step_dir = self.directory / str(step)
+        recorded = step_dir / CHECKSUMS
+        if not recorded.is_file():
+            return
+        try:
+            want = json.loads(recorded.read_text())["files"]
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"checkpoint {step_dir} is corrupt: its {CHECKSUMS} is unreadable "
+                             f"({type(e).__name__})") from None
+        have = _file_hashes(step_dir)
+        bad = sorted(f for f, h in want.items() if have.get(f) != h)
+        if bad:
+            raise ValueError(
+                f"checkpoint {step_dir} is corrupt: {len(bad)} of its {len(want)} files differ "
+                f"from the checksums saved with them ({', '.join(bad[:3])}); restore the folder "
+                "from a copy or train again")
+
+    def _remove_partial(self, step: int) -> None:
+        """Remove what a failed save of ``step`` left: orbax's temporary folder, or a step
+        folder without checksums."""
+        for p in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
+            shutil.rmtree(p, ignore_errors=True)
+        if (self.directory / str(step)).is_dir() and not (
+                self.directory / str(step) / CHECKSUMS).exists():
+            shutil.rmtree(self.directory / str(step), ignore_errors=True)
 
     def read_meta(self, step: int | None = None) -> tuple[int, dict]:
         """(step, meta) of ``step`` (default: the latest)."""
@@ -107,6 +165,7 @@ class Checkpointer:
             ValueError: a corrupt checkpoint, or a target whose leaves don't match the saved ones.
         """
         step, meta = self.read_meta(step)
+        self.verify(step)
         saved = meta.get("items", {})
         for name, target in targets.items():
             if name not in saved:
@@ -185,7 +244,8 @@ def open_run(path: str | Path, kind: str,
 
     Raises:
         FileNotFoundError: no checkpoint in the folder, or not that step.
-        ValueError: a checkpoint of another kind or without its model's config, or a corrupt one.
+        ValueError: a checkpoint of another kind or without its model's config, or a corrupt one
+            (its files differ from their checksums).
     """
     path = Path(path)
     ckpt = Checkpointer(path / "checkpoints" if (path / "checkpoints").is_dir() else path)
@@ -193,6 +253,7 @@ def open_run(path: str | Path, kind: str,
     name, config_key = _KINDS[kind]
     if meta.get("kind") != kind or config_key not in meta.get("config", {}):
         raise ValueError(f"{ckpt.directory}: not a {name} checkpoint (kind={meta.get('kind')!r})")
+    ckpt.verify(step)  # before the caller builds its model's shapes to restore into
     return ckpt, step, meta
 
 
@@ -202,3 +263,62 @@ def _abstract(x: Any) -> jax.ShapeDtypeStruct:
         np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype,
         sharding=jax.sharding.SingleDeviceSharding(jax.local_devices()[0]),
     )
+
+
+def _file_hashes(step_dir: Path) -> dict[str, str]:
+    """{relative POSIX path: sha256} of every file in a step folder but the checksums."""
+    return {f.relative_to(step_dir).as_posix(): sha256_file(f)
+            for f in sorted(step_dir.rglob("*")) if f.is_file() and f.name != CHECKSUMS}
+
+
+def _disk_full(e: BaseException) -> bool:
+    """An error of a write that found no space left (an OSError ENOSPC, or tensorstore's or
+    orbax's wrapping of one, which keep only its text)."""
+    while e is not None:
+        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+            return True
+        if "No space left on device" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _free_space(path: Path) -> str:
+    """The free space of the disk holding ``path`` (or its nearest existing parent), e.g.
+    "12.0 MB"."""
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    try:
+        free = shutil.disk_usage(path).free
+    except OSError:
+        return "unknown space"
+    return f"{free / 1e6:.1f} MB"
+
+
+class _Held:
+    def __init__(self, logger: logging.Logger):
+        self.logger, self.records = logger, []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        self.records.append(record)
+        return False
+
+    def release(self) -> None:
+        """Emit the held records (the save went through: its warnings are worth reading)."""
+        for r in self.records:
+            self.logger.handle(r)
+        self.records = []
+
+
+@contextlib.contextmanager
+def _orbax_log_held() -> Iterator[_Held]:
+    """Hold what orbax logs (through absl's logger) during a save: a failing save logs a
+    traceback from each of its writers before it raises, the error itself is what to show. The
+    caller releases the records once the save went through."""
+    logger = logging.getLogger("absl")
+    held = _Held(logger)
+    logger.addFilter(held.filter)
+    try:
+        yield held
+    finally:
+        logger.removeFilter(held.filter)
