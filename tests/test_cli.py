@@ -458,3 +458,21 @@ def test_quickstart_checks_its_settings_before_any_work(flags, words, tmp_path, 
     code, _, err = run(["quickstart", "--scale", "tiny", *flags, "--out", tmp_path / "q"], capsys)
     assert code == 2 and len(err) == 1 and all(w in err[0] for w in words), err
     assert not (tmp_path / "q").exists()
+
+
+@pytest.mark.parametrize("flag, field", [
+    ("prior.gen.pose-noise-deg", "GeneratorConfig.pose_noise_deg"),
+    ("prior.gen.bone-jitter", "GeneratorConfig.bone_jitter"),
+    ("prior.gen.wrist-range-m", "GeneratorConfig.wrist_range_m"),
+    ("prior.gen.wrist-rot-deg", "GeneratorConfig.wrist_rot_deg"),
+    ("demos.demonstrator.pre-insert-dy", "DemonstratorConfig.pre_insert_dy"),
+    ("demos.demonstrator.lift-height", "DemonstratorConfig.lift_height"),
+    ("demos.demonstrator.retreat-height", "DemonstratorConfig.retreat_height"),
+])
+def test_quickstart_refuses_a_nan_setting_before_any_work(flag, field, tmp_path, capsys):
+    """M6: each float field that took NaN is refused in one line naming the field and the value,
+    before the results folder exists."""
+    code, _, err = run(["quickstart", "--scale", "tiny", f"--{flag}", "nan",
+                        "--out", tmp_path / "q"], capsys)
+    assert code == 2 and len(err) == 1 and f"{field} is nan; expected a finite" in err[0], err
+    assert not (tmp_path / "q").exists()

@@ -22,6 +22,7 @@ Shape letters: S sequences, T frames, P key poses, J = 20 angles, K = 21 keypoin
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -116,13 +117,16 @@ class GeneratorConfig:
                              f"chunk={self.chunk}; expected >= 1, >= 2, >= 1")
         for name in ("hold_s", "transition_s", "hand_scale", "wrist_move_s"):
             lo, hi = getattr(self, name)
-            if not 0 < lo <= hi:
+            if not (0 < lo <= hi and math.isfinite(hi)):
                 raise ValueError(f"{name} is {(lo, hi)}; expected 0 < min <= max")
         if self.transition_s[0] < 0.1:
             raise ValueError(f"transition_s min is {self.transition_s[0]} s; expected >= 0.1 s "
                              "(faster is not human)")
-        if self.pose_noise_deg < 0 or self.bone_jitter < 0 or self.wrist_range_m < 0:
-            raise ValueError("pose_noise_deg, bone_jitter and wrist_range_m must be >= 0")
+        for name in ("pose_noise_deg", "bone_jitter", "wrist_range_m", "wrist_rot_deg"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):  # NaN fails every comparison: check first
+                raise ValueError(f"GeneratorConfig.{name} is {v!r}; expected a finite number "
+                                 ">= 0")
         if not 0.0 <= self.random_finger_fraction <= 1.0:
             raise ValueError(f"random_finger_fraction is {self.random_finger_fraction}; "
                              "expected a probability in [0, 1]")

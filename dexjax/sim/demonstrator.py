@@ -162,7 +162,16 @@ class DemonstratorConfig:
                      "tag_pos_sigma", "tag_rot_sigma", "posture_noise_deg", "bone_jitter",
                      "abduction_noise_deg",
                      "tilt_deg", "via_jitter"):
-            check(name, getattr(self, name) >= 0, "a number >= 0")
+            check(name, math.isfinite(getattr(self, name)) and getattr(self, name) >= 0,
+                  "a finite number >= 0")
+        check("pre_insert_dy", math.isfinite(self.pre_insert_dy), "a finite number of m")
+        check("lift_height", math.isfinite(self.lift_height) and self.lift_height > 0,
+              "a finite number > 0 (m)")
+        check("retreat_height", math.isfinite(self.retreat_height) and self.retreat_height >= 0,
+              "a finite number >= 0 (m)")
+        for name in ("insert_offset", "insert_jitter", "start_offset", "start_jitter",
+                     "place_offset", "place_range", "hand_scale", "pause_range", "durations"):
+            check(name, all(math.isfinite(v) for v in getattr(self, name)), "finite numbers")
 
 
 def _tremor(rng: np.random.Generator, t: np.ndarray, shape: tuple, rms: float, hz) -> np.ndarray:
