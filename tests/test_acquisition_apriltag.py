@@ -179,3 +179,45 @@ def test_world_frame_from_one_table_tag_and_layout_checks(recording):
         td.DetectorConfig(refine="best")
     with pytest.raises(ValueError, match="calibration is for"):
         tk.track_frames([np.zeros((480, 640), np.uint8)], layout, intr)
+
+
+def test_calibration_file_with_a_nan_distortion_is_refused_when_read(tmp_path):
+    """Issue 26 M8: a NaN distortion coefficient is refused when the file is read, naming the
+    file, not later as "the wrist tag was never detected"."""
+    (tmp_path / "nan.json").write_text('{"width": 640, "height": 480, "K": [500, 0, 320, 0, 500, '
+                                       '240, 0, 0, 1], "D": [0.1, NaN, 0, 0, 0]}')
+    with pytest.raises(ValueError) as e:
+        cam.load_intrinsics(tmp_path / "nan.json")
+    assert str(e.value).startswith(f"camera calibration file {tmp_path / 'nan.json'}: ")
+    assert "CameraIntrinsics.dist is (0.1, nan, 0.0, 0.0, 0.0); expected finite" in str(e.value)
+    (tmp_path / "broken.json").write_text('{"width": 640,')
+    with pytest.raises(ValueError, match=r"broken.json is not valid JSON"):
+        cam.load_intrinsics(tmp_path / "broken.json")
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"tag_to_wrist": [0.0, -0.05, -0.025, float("nan"), 0.0, 0.0, 0.0]},
+     "TagLayout.tag_to_wrist is (0.0, -0.05, -0.025, nan, 0.0, 0.0, 0.0); expected 7 finite"),
+    ({"tag_to_wrist": [0.0, -0.05, -0.025, 0.0, 0.0, 0.0, 0.0]}, "quaternion w x y z of norm > 0"),
+    ({"table": [{"id": 0, "size": 0.08, "pose": [float("inf"), 0.1, 0, 1, 0, 0, 0]}]},
+     "TagLayout.table tag 0 pose is (inf, 0.1, 0, 1, 0, 0, 0)"),
+    ({"wrist_size": 50}, "TagLayout.wrist_size is 50; expected a tag side in m, 0.005 to 0.5"),
+    ({"table": [{"id": 0, "size": 0.004, "pose": [0, 0, 0, 1, 0, 0, 0]}]},
+     "TagLayout.table tag 0 size is 0.004"),
+])
+def test_layout_file_is_checked_when_read(change, words, tmp_path):
+    """Issue 26 M8: a layout file with a NaN or zero tag_to_wrist quaternion, an infinite table
+    tag position, or a tag side outside 5 mm - 0.5 m (50: mm typed as m) is refused when read,
+    in one line naming the file and the field."""
+    import json
+
+    from dexjax.configs import to_dict
+
+    path = tmp_path / "tags.json"
+    path.write_text(json.dumps({**to_dict(geo.TagLayout()), **change}))
+    with pytest.raises(ValueError) as e:
+        geo.load_layout(path)
+    msg = str(e.value)
+    assert msg.startswith(f"tag layout {path}: ") and words in msg and "\n" not in msg, msg
+    path.write_text(json.dumps(to_dict(geo.TagLayout())))
+    assert geo.load_layout(path) == geo.TagLayout()

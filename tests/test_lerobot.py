@@ -238,3 +238,35 @@ def test_import_lerobot_refuses_path_escape(exported, tmp_path, name):
         import_lerobot(root, tmp_path / "a" / "b" / "out", log=lambda s: None)
     written = [p for p in tmp_path.rglob("*") if p.is_file() and root not in p.parents]
     assert written == []  # neither in --out nor two folders up
+
+
+def tiny_episode(name="demo_000", frames=8):
+    from dexjax.lerobot.layout import Episode
+
+    a = np.zeros((frames, 25))
+    obj = np.tile([0.4, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0], (frames, 1))
+    return Episode(a, a.copy(), obj, {"name": name}, (obj[0, :3], a[0], 0))
+
+
+def test_export_refuses_nan_action_rows(tmp_path):
+    """M10: an episode with NaN action rows is refused before anything is written, naming the
+    episode, the field and the rows (a dataset holding them is refused by every reader)."""
+    e = tiny_episode()
+    e.actions[[2, 3, 4, 5, 6]] = np.nan
+    with pytest.raises(ValueError) as err:
+        write_lerobot(tmp_path / "ds", [e], 30.0, log=lambda s: None)
+    assert str(err.value) == ("demo 'demo_000': actions has NaN or infinite values at 5 frames "
+                              "(first [2, 3, 4, 5, 6]); expected finite values")
+    assert not (tmp_path / "ds").exists()
+
+
+def test_import_refuses_all_zero_object_quaternions(tmp_path):
+    """M10: an episode whose object quaternion is (0, 0, 0, 0) at some frames is refused when
+    read, naming the episode and the frames, not replayed and passed."""
+    e = tiny_episode()
+    e.object_pose[[1, 4], 3:7] = 0.0
+    write_lerobot(tmp_path / "ds", [e], 30.0, log=lambda s: None)
+    with pytest.raises(ValueError, match=r"episode 'demo_000' has an all-zero object quaternion "
+                       r"at 2 of 8 frames \(first \[1, 4\]\); expected unit quaternions"):
+        import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)
+    assert not (tmp_path / "out").exists()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import warnings
 from pathlib import Path
 
@@ -41,6 +42,9 @@ class CameraIntrinsics:
         if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
             raise ValueError(f"CameraIntrinsics.matrix is {self.matrix!r}; expected a 3x3 camera "
                              "matrix with positive focal lengths")
+        if not all(math.isfinite(v) for v in self.dist):
+            raise ValueError(f"CameraIntrinsics.dist is {self.dist!r}; expected finite "
+                             "distortion coefficients")
         if len(self.dist) not in (0, 4, 5, 8, 12, 14):
             raise ValueError(f"CameraIntrinsics.dist has {len(self.dist)} values; expected 0, 4, "
                              "5, 8, 12 or 14 (OpenCV's distortion models)")
@@ -87,7 +91,11 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
     if not path.exists():
         raise FileNotFoundError(f"camera calibration file {path} does not exist")
     if path.suffix.lower() == ".json":
-        data = json.loads(path.read_text())
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"camera calibration file {path} is not valid JSON: {e}") from None
+
         def get(keys):
             return next((_json_matrix(data[k]) for k in keys if k in data), None)
     else:
@@ -117,7 +125,10 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
     if k.size != 9:
         raise ValueError(f"{path}: camera matrix has {k.size} values; expected 9")
     d = np.zeros(0) if d is None else d.ravel()
-    return CameraIntrinsics.from_arrays(k, d, int(np.ravel(w)[0]), int(np.ravel(h)[0]))
+    try:
+        return CameraIntrinsics.from_arrays(k, d, int(np.ravel(w)[0]), int(np.ravel(h)[0]))
+    except ValueError as e:
+        raise ValueError(f"camera calibration file {path}: {e}") from None
 
 
 def save_intrinsics(path: str | Path, intr: CameraIntrinsics) -> Path:

@@ -69,6 +69,9 @@ def tag_object_points(size: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Tag layout
 
+TAG_SIZE_M = (0.005, 0.5)
+"""m, the tag sides a layout accepts."""
+
 
 @dataclasses.dataclass(frozen=True)
 class TableTag:
@@ -115,16 +118,21 @@ class TagLayout:
         for i in ids:
             if not 0 <= i < 587:
                 raise ValueError(f"TagLayout: tag id {i}; tag36h11 has ids 0..586")
-        for t in self.table:
-            if t.size <= 0 or len(t.pose) != 7:
-                raise ValueError(f"TagLayout.table tag {t.id}: size {t.size}, pose {t.pose}; "
-                                 "expected size > 0 and a 7-D pose")
-        for name in ("tag_to_wrist", "tag_to_object"):
-            if len(getattr(self, name)) != 7:
-                raise ValueError(f"TagLayout.{name} has {len(getattr(self, name))} values; "
-                                 "expected 7 (position, quaternion w x y z)")
-        if self.wrist_size <= 0 or (self.object_id >= 0 and self.object_size <= 0):
-            raise ValueError("TagLayout: tag sizes must be positive")
+        sizes = [(f"table tag {t.id} size", t.size) for t in self.table]
+        sizes.append(("wrist_size", self.wrist_size))
+        if self.object_id >= 0:
+            sizes.append(("object_size", self.object_size))
+        for name, v in sizes:  # a side in mm typed as m puts the wrist hundreds of m away
+            if not (isinstance(v, (int, float)) and TAG_SIZE_M[0] <= v <= TAG_SIZE_M[1]):
+                raise ValueError(f"TagLayout.{name} is {v!r}; expected a tag side in m, "
+                                 f"{TAG_SIZE_M[0]:g} to {TAG_SIZE_M[1]:g} (5 mm to 0.5 m)")
+        poses = [(f"table tag {t.id} pose", t.pose) for t in self.table]
+        poses += [(name, getattr(self, name)) for name in ("tag_to_wrist", "tag_to_object")]
+        for name, pose in poses:
+            v = np.asarray(pose, float) if len(pose) == 7 else None
+            if v is None or not np.all(np.isfinite(v)) or np.linalg.norm(v[3:]) < 1e-6:
+                raise ValueError(f"TagLayout.{name} is {tuple(pose)!r}; expected 7 finite "
+                                 "numbers (position m, quaternion w x y z of norm > 0)")
 
     def size_of(self, tag_id: int) -> float | None:
         for t in self.table:
@@ -138,5 +146,9 @@ class TagLayout:
 
 
 def load_layout(path: str | Path) -> TagLayout:
-    """Read a TagLayout from JSON (the format of dexjax.configs.save_json)."""
-    return load_json(TagLayout, path)
+    """Read a TagLayout from JSON (the format of dexjax.configs.save_json). Raises ValueError
+    naming the file and what is wrong (invalid JSON, a field out of range)."""
+    try:
+        return load_json(TagLayout, path)
+    except (ValueError, TypeError, KeyError, AttributeError) as e:  # JSONDecodeError is one
+        raise ValueError(f"tag layout {path}: {e}") from None

@@ -14,6 +14,7 @@ import numpy as np
 from dexjax.analysis.results import load_results
 from dexjax.analysis.rollouts import find_rollouts
 from dexjax.analysis.video import FrameRenderer, replay, replay_steps, write_mp4
+from dexjax.data.preprocess import check_finite_frames
 from dexjax.lerobot.layout import (
     CHUNKS_SIZE,
     CODEBASE_VERSION,
@@ -261,6 +262,8 @@ def write_lerobot(out_dir: str | Path, episodes: list[Episode], fps: float, env_
             if a.shape != (e.length, width):
                 raise ValueError(f"episode {e.meta.get('name', '?')!r}: {field} has shape "
                                  f"{a.shape}; expected [{e.length}, {width}]")
+            # a NaN row would be stored, and refused by any reader (our import among them)
+            check_finite_frames(e.meta.get("name", "?"), field, a)
     out = Path(out_dir)
     (out / INFO_PATH).unlink(missing_ok=True)
     fps_i = int(fps)

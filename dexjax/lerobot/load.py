@@ -19,7 +19,7 @@ from dexjax.data.preprocess import preprocess as run_preprocess
 from dexjax.lerobot.layout import CODEBASE_VERSION, INFO_PATH, VECTORS, Episode, require_pyarrow
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demos import DemosConfig, check_demo, write_dataset
-from dexjax.spaces import OBJ_POS
+from dexjax.spaces import OBJ_POS, OBJ_QUAT
 
 # ------------------------------------------------------------------------------------- reading
 
@@ -88,6 +88,11 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
         meta = metas.get(i, {"name": f"episode_{i:03d}"})
         o = vec["observation.object_pose"][rows].astype(float)
         a = vec["action"][rows].astype(float)
+        zero = np.flatnonzero(np.linalg.norm(o[:, OBJ_QUAT], axis=1) < 1e-6)
+        if len(zero):  # no orientation at all: a replay or a policy would read garbage
+            raise ValueError(f"{root}: episode {meta.get('name')!r} has an all-zero object "
+                             f"quaternion at {len(zero)} of {len(o)} frames (first "
+                             f"{zero[:5].tolist()}); expected unit quaternions (w, x, y, z)")
         episodes.append(Episode(a, vec["observation.state"][rows].astype(float), o, meta,
                                 (o[0, OBJ_POS], a[0], 0)))
     return episodes, float(info["fps"]), info
