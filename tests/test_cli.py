@@ -476,3 +476,24 @@ def test_quickstart_refuses_a_nan_setting_before_any_work(flag, field, tmp_path,
                         "--out", tmp_path / "q"], capsys)
     assert code == 2 and len(err) == 1 and f"{field} is nan; expected a finite" in err[0], err
     assert not (tmp_path / "q").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["record", "--listen-glove", "{tmp}/g.jsonl", "--seconds", "-5"],
+     "argument --seconds: '-5': expected a finite number > 0"),
+    (["record", "--listen-glove", "{tmp}/g.jsonl", "--seconds", "nan"],
+     "argument --seconds: 'nan': expected a finite number > 0"),
+    (["record", "--video", "{tmp}", "--camera", "{tmp}", "--out", "{tmp}/m.npz", "--video-fps",
+      "0"], "argument --video-fps: '0': expected a finite number > 0"),
+    (["vae", "train", "--prior", "{tmp}", "--out", "{tmp}/vae", "--stop-after", "-1"],
+     "argument --stop-after: '-1': expected an int >= 0"),
+    (["quickstart", "--scale", "tiny", "--eval.keep-rollouts", "-1", "--out", "{tmp}/q"],
+     "EvalConfig.keep_rollouts must be an int >= 0, got -1"),
+])
+def test_L1_L2_bad_numbers_are_refused_naming_the_flag(argv, words, tmp_path, capsys):
+    """L1, L2: a negative or NaN duration, a zero video rate, a negative --stop-after or
+    --eval.keep-rollouts are refused in one line naming the flag and value (not an internal
+    object: LineProgress, KalmanConfig.out_fps), before anything is written or listened to."""
+    code, out, err = run([a.format(tmp=tmp_path) for a in argv], capsys)
+    assert code == 2 and len(err) == 1 and words in err[0], err
+    assert "listening" not in out and sorted(p.name for p in tmp_path.iterdir()) == []

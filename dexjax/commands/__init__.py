@@ -5,6 +5,7 @@ is read (before any work starts)."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 
@@ -36,6 +37,28 @@ def config_choices() -> dict[tuple[type, str], tuple[str, ...]]:
 def add_config_flags(parser, cls: type, prefix: str = "", base=None) -> None:
     """``dexjax.configs.add_dataclass_args`` with the choices of ``config_choices``."""
     add_dataclass_args(parser, cls, prefix, base, config_choices())
+
+
+def positive_float(text: str) -> float:
+    """argparse type of a finite number > 0 (a duration, a rate): the error names the text."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
+    return v
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type of an int >= 0 (a count): the error names the text."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an int >= 0")
+    return v
 
 
 def existing_path(text: str) -> str:

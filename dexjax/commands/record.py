@@ -12,7 +12,13 @@ import json
 import sys
 from pathlib import Path
 
-from dexjax.commands import add_config_flags, existing_path, output_file, output_folder
+from dexjax.commands import (
+    add_config_flags,
+    existing_path,
+    output_file,
+    output_folder,
+    positive_float,
+)
 from dexjax.configs import UsageError, dataclass_from_args
 
 
@@ -30,13 +36,15 @@ def register(subparsers) -> None:
                    help="camera calibration (OpenCV YAML/XML or JSON)")
     p.add_argument("--tags", type=existing_path,
                    help="tag layout JSON (TagLayout); default: the built-in layout")
-    p.add_argument("--video-fps", type=float, default=None, help="override the video's fps")
+    p.add_argument("--video-fps", type=positive_float, default=None,
+                   help="override the video's fps")
     p.add_argument("--out", type=output_file, help="output HandMotion .npz")
     p.add_argument("--listen-glove", metavar="JSONL", type=output_file,
                    help="record the Rokoko UDP stream to JSONL")
     p.add_argument("--port", type=int, default=14043, help="UDP port for --listen-glove")
     p.add_argument("--host", default="127.0.0.1", help="address to bind for --listen-glove")
-    p.add_argument("--seconds", type=float, default=60.0, help="duration of --listen-glove")
+    p.add_argument("--seconds", type=positive_float, default=60.0,
+                   help="duration of --listen-glove")
     p.add_argument("--overwrite", action="store_true",
                    help="let --listen-glove replace an existing file (default: refused)")
     p.add_argument("--make-synthetic", metavar="DIR", type=output_folder,

@@ -8,7 +8,13 @@ import argparse
 import json
 from pathlib import Path
 
-from dexjax.commands import add_config_flags, existing_path, output_file, output_folder
+from dexjax.commands import (
+    add_config_flags,
+    existing_path,
+    nonnegative_int,
+    output_file,
+    output_folder,
+)
 from dexjax.configs import UsageError, dataclass_from_args, from_dict
 from dexjax.results import atomic_write_text
 
@@ -25,7 +31,7 @@ def register(subparsers) -> None:
                    help="prior folder (dexjax prior build)")
     t.add_argument("--out", required=True, type=output_folder,
                    help="results folder (config, metrics, checkpoints)")
-    t.add_argument("--stop-after", type=int, default=None, help="stop after this many steps")
+    t.add_argument("--stop-after", type=nonnegative_int, default=None, help="stop after this many steps")
     add_config_flags(t, VAEConfig)
     add_config_flags(t, TrainConfig)
     t.set_defaults(func=_train)

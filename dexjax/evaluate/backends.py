@@ -91,8 +91,10 @@ class EvalConfig:
         if self.backend not in BACKENDS:
             raise ValueError(f"EvalConfig.backend is {self.backend!r}; expected one of {BACKENDS}")
         check_positive_ints(self, "episodes", "batch")
-        if not isinstance(self.num_steps, int) or self.num_steps < 0:
-            raise ValueError(f"EvalConfig.num_steps must be an int >= 0, got {self.num_steps!r}")
+        for name in ("num_steps", "keep_rollouts"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"EvalConfig.{name} must be an int >= 0, got {v!r}")
         if not (np.isfinite(self.noise) and self.noise >= 0):
             raise ValueError(f"EvalConfig.noise must be finite and >= 0, got {self.noise!r}")
 
