@@ -202,3 +202,16 @@ def test_disk_full_while_saving_a_checkpoint_is_one_line(tmp_path, monkeypatch, 
     finally:
         root.removeHandler(handler)
     assert [r.getMessage() for r in records] == ["orbax says"]
+
+
+def test_L6_an_empty_newer_step_falls_back_with_a_warning(tmp_path):
+    """L6: an empty checkpoints/30 beside a good checkpoints/20 does not block loading: the
+    latest complete step, 20, loads, with a warning naming the empty folder."""
+    ck = Checkpointer(tmp_path / "ck")
+    ck.save(20, _items(scale=2.0), {"config": {"a": 20}})
+    (tmp_path / "ck" / "30").mkdir()
+    with pytest.warns(RuntimeWarning, match=r"ck/30 is empty or incomplete; loading step 20"):
+        got, meta = Checkpointer(tmp_path / "ck").restore({"params": None})
+    assert meta["config"] == {"a": 20}
+    np.testing.assert_array_equal(got["params"]["dense"]["kernel"],
+                                  2 * np.arange(6).reshape(2, 3))

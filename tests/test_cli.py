@@ -497,3 +497,42 @@ def test_L1_L2_bad_numbers_are_refused_naming_the_flag(argv, words, tmp_path, ca
     code, out, err = run([a.format(tmp=tmp_path) for a in argv], capsys)
     assert code == 2 and len(err) == 1 and words in err[0], err
     assert "listening" not in out and sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_L3_evaluate_accepts_a_step_folder_as_policy(tmp_path, monkeypatch, capsys):
+    """L3: `evaluate --policy P/checkpoints/20` loads step 20 of P's checkpoints (not the
+    latest) and finds the task saved in P."""
+    from dexjax.commands import evaluate as evaluate_command
+
+    step = tmp_path / "P" / "checkpoints" / "20"
+    step.mkdir(parents=True)
+    (tmp_path / "P" / "task.json").write_text("{}")
+    calls = []
+
+    def load(path, step=None):
+        calls.append((path, step))
+        raise Stop
+
+    monkeypatch.setattr(policy_checkpoint, "load_policy", load)
+    code, _, err = run(["evaluate", "--policy", step], capsys)
+    assert code == 1 and calls == [(str(step.parent), 20)], (calls, err)
+    assert evaluate_command.saved_task(step.parent) == tmp_path / "P" / "task.json"
+
+
+def test_L9_demos_show_refuses_a_folder_missing_a_demo_file(tmp_path, capsys):
+    """L9: `demos show` of a folder whose index lists demo_001.npz, which is gone, says so in
+    one line (exit 1) instead of printing the index's "2/2 passed validation"."""
+    records = [{"name": f"demo_{i:03d}", "file": f"demo_{i:03d}.npz", "passed": True,
+                "success": True, "frames": 10, "raw_frames": 10, "replay_error": 0.001,
+                "final_dist_goal": 0.01, "lifted": True, "reason": ""} for i in range(2)]
+    (tmp_path / "index.json").write_text(json.dumps({
+        "demos": records, "num_passed": 2, "num_demos": 2, "num_success": 2,
+        "goal": [0.4, 0.0, 0.1], "reference": "demo_000"}))
+    (tmp_path / "demo_000.npz").write_bytes(b"")
+    code, out, err = run(["demos", "show", tmp_path], capsys)
+    assert code == 1 and "passed validation" not in out and len(err) == 1
+    assert (f"{tmp_path}: 1 of the 2 demo files its index.json lists are missing (demo_001.npz)"
+            in err[0])
+    (tmp_path / "demo_001.npz").write_bytes(b"")
+    code, out, _ = run(["demos", "show", tmp_path], capsys)
+    assert code == 0 and "2/2 passed validation" in out

@@ -58,6 +58,11 @@ def _show(args: argparse.Namespace) -> int:
     from dexjax.sim.demos import plot_demos, read_index
 
     index = read_index(args.dir)
+    missing = [r["file"] for r in index["demos"] if not (Path(args.dir) / r["file"]).is_file()]
+    if missing:  # the index's counts would describe files that are not there
+        raise ValueError(f"{args.dir}: {len(missing)} of the {len(index['demos'])} demo files "
+                         f"its index.json lists are missing ({', '.join(missing[:5])}); expected "
+                         "a complete folder (make it again with `dexjax demos make`)")
     _print_table(index)
     if args.plot is not None:
         path = Path(args.plot) if args.plot else Path(args.dir) / "demos.png"

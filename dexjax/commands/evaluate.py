@@ -33,8 +33,8 @@ def register(subparsers) -> None:
         description=__doc__.split("\n")[0],
     )
     p.add_argument("--policy", required=True, type=existing_path,
-                   help="a policy's results folder (its checkpoints/ and task.json) or its "
-                        "checkpoint folder")
+                   help="a policy's results folder (its checkpoints/ and task.json), its "
+                        "checkpoint folder, or one step folder of it (checkpoints/20)")
     p.add_argument("--out", default=None, type=output_folder,
                    help="results folder to write (default: none)")
     p.add_argument("--demos", default=None, type=existing_path,
@@ -72,8 +72,9 @@ def main(args: argparse.Namespace) -> int:
                                        keep_rollouts=max(eval_cfg.keep_rollouts, eval_cfg.episodes))
     if args.out is not None:  # before any work; run_evaluation checks again and locks it
         check_output_folder(args.out, "evaluate")
-    policy = load_policy(args.policy)
-    env_cfg = dataclass_from_args(task_for(args.policy, args.demos), args, prefix="env.")
+    policy_dir, step = policy_step(args.policy)
+    policy = load_policy(policy_dir, step)
+    env_cfg = dataclass_from_args(task_for(policy_dir, args.demos), args, prefix="env.")
     eval_cfg = dataclasses.replace(eval_cfg, noise=noise)  # config.json records the noise used
     env_cfg = dataclasses.replace(env_cfg, noise_scale=noise)
     config = args.name or policy.cfg.policy.head
@@ -122,6 +123,15 @@ def one_noise(noise: float | None, noise_scale: float | None, default: float) ->
         raise UsageError(f"--noise {noise:g} and --env.noise-scale {noise_scale:g} disagree; both "
                          "set the observation-noise factor: give one")
     return next((v for v in (noise, noise_scale) if v is not None), default)
+
+
+def policy_step(policy: str) -> tuple[str, int | None]:
+    """(the folder to load, the step) of ``--policy``: a step folder ``P/checkpoints/20`` is step
+    20 of ``P/checkpoints``; any other folder its latest step."""
+    path = Path(policy)
+    if path.name.isdigit() and path.parent.name == "checkpoints":
+        return str(path.parent), int(path.name)
+    return policy, None
 
 
 def task_for(policy: str, demos: str | None):

@@ -20,6 +20,7 @@ import errno
 import json
 import logging
 import shutil
+import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -212,12 +213,25 @@ class Checkpointer:
         meta = ocp.StandardCheckpointHandler().metadata(self.directory / str(step) / name)
         return getattr(meta, "tree", meta)
 
+    def _complete(self, step: int) -> bool:
+        """Whether step folder ``step`` holds a saved checkpoint (its checksums, or for a step
+        without them its meta item), not an empty or half-removed folder."""
+        d = self.directory / str(step)
+        return (d / CHECKSUMS).is_file() or any(p.is_file() for p in (d / "meta").glob("*"))
+
     def _resolve(self, step: int | None) -> int:
         steps = self.all_steps()
         if not steps:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
-        if step is None:
-            return max(steps)
+        if step is None:  # the newest step that holds a checkpoint; a newer empty one warns
+            good = [s for s in steps if self._complete(s)]
+            if not good:
+                raise FileNotFoundError(f"no complete checkpoint in {self.directory}: the step "
+                                        f"folders {steps} are empty or hold no meta")
+            for s in sorted(x for x in steps if x > max(good)):
+                warnings.warn(f"checkpoint {self.directory / str(s)} is empty or incomplete; "
+                              f"loading step {max(good)}", RuntimeWarning, stacklevel=3)
+            return max(good)
         if step not in steps:
             raise FileNotFoundError(
                 f"no checkpoint of step {step} in {self.directory}; has {steps}"
