@@ -536,3 +536,14 @@ def test_L9_demos_show_refuses_a_folder_missing_a_demo_file(tmp_path, capsys):
     (tmp_path / "demo_001.npz").write_bytes(b"")
     code, out, _ = run(["demos", "show", tmp_path], capsys)
     assert code == 0 and "2/2 passed validation" in out
+
+
+@pytest.mark.parametrize("target", ["loop", "nowhere"])
+def test_L4_an_out_that_is_a_symlink_loop_is_refused_before_the_work(target, tmp_path, no_work,
+                                                                       capsys):
+    """L4: `evaluate --out` a symlink loop (or a symlink to nothing) is refused when the
+    command line is read, not after the episodes ran."""
+    (tmp_path / "loop").symlink_to(tmp_path / target)
+    code, _, err = run(["evaluate", "--policy", tmp_path, "--out", tmp_path / "loop"], capsys)
+    assert code == 2 and len(err) == 1
+    assert f"{tmp_path / 'loop'} is a symlink to nothing (broken, or a loop)" in err[0], err

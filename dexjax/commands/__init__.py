@@ -92,6 +92,10 @@ def output_file(text: str) -> str:
 def _check_writable(folder: Path, text: str) -> None:
     """The nearest existing folder of ``folder`` (itself or an ancestor) must be a writable
     folder; the error names ``text`` (the path as given) and the culprit."""
+    for p in (folder, *folder.parents):  # exists() is False for these: mkdir would fail late
+        if p.is_symlink() and not p.exists():
+            raise argparse.ArgumentTypeError(f"{text}: {p} is a symlink to nothing (broken, or "
+                                             "a loop); expected a folder")
     existing = next(p for p in (folder, *folder.parents) if p.exists())  # "/" or "." at last
     if not existing.is_dir():
         raise argparse.ArgumentTypeError(f"{text}: {existing} is a file, not a folder")
