@@ -270,3 +270,32 @@ def test_import_refuses_all_zero_object_quaternions(tmp_path):
                        r"at 2 of 8 frames \(first \[1, 4\]\); expected unit quaternions"):
         import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("info, words", [
+    (lambda i: {k: v for k, v in i.items() if k != "fps"}, "info.json: fps is None; expected a"),
+    (lambda i: {**i, "fps": "thirty"}, "info.json: fps is 'thirty'; expected a number"),
+    (lambda i: [i], "info.json holds a JSON list; expected an object"),
+    (None, "info.json is not valid JSON: "),
+])
+def test_L1_lerobot_info_json_errors_name_the_file(info, words, tmp_path):
+    """L1: an info.json without fps, with fps "thirty", holding a list or invalid JSON is
+    refused naming the file (not KeyError 'fps', AttributeError or a bare JSON error)."""
+    write_lerobot(tmp_path / "ds", [tiny_episode()], 30.0, log=lambda s: None)
+    path = tmp_path / "ds" / "meta" / "info.json"
+    path.write_text("{not json" if info is None else json.dumps(info(json.loads(
+        path.read_text()))))
+    with pytest.raises(ValueError) as e:
+        import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)
+    assert str(e.value).startswith(str(path)) and words in str(e.value), str(e.value)
+
+
+def test_L1_lerobot_data_without_an_index_column_names_the_file(tmp_path):
+    """L1: a data file without the `index` column is refused naming the file and the column
+    (not pyarrow's FieldRef text)."""
+    write_lerobot(tmp_path / "ds", [tiny_episode()], 30.0, log=lambda s: None)
+    path = next((tmp_path / "ds" / "data").glob("*/*.parquet"))
+    table = pq.read_table(path)
+    pq.write_table(table.drop(["index"]), path)
+    with pytest.raises(ValueError, match=r"file-000.parquet: no column 'index'; expected the "):
+        import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)

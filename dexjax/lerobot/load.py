@@ -70,12 +70,27 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
     root = Path(root)
     if not (root / INFO_PATH).is_file():
         raise ValueError(f"{root}: no {INFO_PATH}; expected a LeRobot v3.0 dataset folder")
-    info = json.loads((root / INFO_PATH).read_text())
+    try:
+        info = json.loads((root / INFO_PATH).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{root / INFO_PATH} is not valid JSON: {e}") from None
+    if not isinstance(info, dict):
+        raise ValueError(f"{root / INFO_PATH} holds a JSON {type(info).__name__}; expected an "
+                         "object (LeRobot's info.json)")
     check_layout(info, root)
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < math.inf:
+        raise ValueError(f"{root / INFO_PATH}: fps is {fps!r}; expected a number of frames per "
+                         "second > 0")
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise ValueError(f"{root}: no data/*/*.parquet files")
     cols = ["index", "episode_index", *VECTORS]
+    for f in files:
+        missing = [c for c in cols if c not in pq.read_schema(f).names]
+        if missing:
+            raise ValueError(f"{f}: no column {', '.join(map(repr, missing))}; expected the "
+                             f"columns {cols}")
     table = pa.concat_tables([pq.read_table(f, columns=cols) for f in files])
     order = np.argsort(np.asarray(table.column("index")), kind="stable")
     ep = np.asarray(table.column("episode_index"))[order]
