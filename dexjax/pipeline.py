@@ -30,7 +30,7 @@ import numpy as np
 from dexjax import schema as S
 from dexjax.analysis.plots import comparison_bars, pyplot
 from dexjax.configs import to_dict
-from dexjax.data.containers import HandMotion, save
+from dexjax.data.containers import HandMotion, load_npy, save
 from dexjax.data.workspace import WorkspaceConfig
 from dexjax.evaluate.backends import evaluate_policy
 from dexjax.evaluate.cover import CoverConfig, cover_report, format_cover
@@ -171,7 +171,7 @@ def run_quickstart(cfg: QuickstartConfig, out_dir: str | Path,
     out = Path(out_dir)
     recorded = recorded_config(out)
     if recorded is not None and recorded != as_json(cfg):
-        diff = config_differences(recorded, as_json(cfg))
+        diff = config_differences(recorded, as_json(cfg), saved_in="config.json")
         raise ValueError(f"{out} holds a quickstart run with other settings ({'; '.join(diff[:4])}"
                          f"{'; ...' if len(diff) > 4 else ''}); use a new --out folder, or the "
                          "same settings to resume it")
@@ -275,7 +275,7 @@ def format_comparison(agg: Sequence[dict], seeds: int) -> str:
 def retarget_real_sequence(path: Path, out_dir: Path, rcfg, log) -> None:
     """Retarget a real [T, 21, 3] keypoint sequence (wrist frame) and write its per-frame,
     per-finger residual table and a strip figure."""
-    keypoints = np.load(path)
+    keypoints = load_npy(path)
     motion = HandMotion.from_wrist_frame_keypoints(keypoints, fps=30.0, meta={"name": path.stem})
     traj = retarget(motion, rcfg)
     res = np.asarray(traj.extras["fingertip_residual"])

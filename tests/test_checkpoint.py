@@ -101,38 +101,32 @@ def _refused_by_its_checksum(load, step_dir):
 
 def test_corrupt_policy_checkpoint_is_refused_by_its_checksum(tmp_path):
     """Issue 26 M2: one flipped bit in a policy's saved params is refused on load, in one line
-    naming the step folder (orbax alone reads such a byte as other numbers)."""
-    import functools
-
-    from dexjax.models.policy import PolicyConfig, init_policy
+    naming the step folder (orbax alone reads such a byte as other numbers). The checksums are
+    checked before the model's shapes are built, so small stand-in params do here."""
+    from dexjax.models.policy import PolicyConfig
     from dexjax.train.policy_checkpoint import TrainState, load_policy, save_policy
     from dexjax.train.policy_config import PolicyTrainConfig
     from dexjax.train.policy_data import Normalizer
 
     pcfg = PolicyConfig(head="direct", past_len=3, shift=2, chunk_len=6, execute=2, d_model=8,
                         heads=2, ff=8, enc_layers=1, dropout=0.0)
-    shapes = jax.eval_shape(functools.partial(init_policy, pcfg), jax.random.PRNGKey(0))
-    params = jax.tree.map(lambda x: jnp.full(x.shape, 0.25, x.dtype), shapes)
     d = pcfg.object_dim
     norm = Normalizer(jnp.zeros(25), jnp.ones(25), jnp.zeros(25), jnp.ones(25), jnp.zeros(d),
                       jnp.ones(d))
-    state = TrainState(params, {"m": jnp.zeros(1)}, jnp.int32(0), jnp.int32(1))
+    state = TrainState({"w": jnp.full(64, 0.25)}, {"m": jnp.zeros(1)}, jnp.int32(0),
+                       jnp.int32(1))
     save_policy(tmp_path / "pol", state, norm, PolicyTrainConfig(policy=pcfg, epochs=1))
     _refused_by_its_checksum(load_policy, tmp_path / "pol" / "1")
 
 
 def test_corrupt_vae_checkpoint_is_refused_by_its_checksum(tmp_path):
     """Issue 26 M2: as for a policy, one flipped bit in a VAE's saved params is refused."""
-    import functools
     from types import SimpleNamespace
 
-    from dexjax.models.vae import VAEConfig, init_params
     from dexjax.train.vae_checkpoint import TrainState, load_vae, save_state
 
-    vcfg = VAEConfig(latent_dim=2, chunk_len=6, hidden=4, mlp=())
-    shapes = jax.eval_shape(functools.partial(init_params, vcfg), jax.random.PRNGKey(0))
-    params = jax.tree.map(lambda x: jnp.full(x.shape, 0.5, x.dtype), shapes)
-    state = TrainState(jnp.int32(3), params, {"m": jnp.zeros(1)}, jax.random.PRNGKey(0))
+    state = TrainState(jnp.int32(3), {"w": jnp.full(64, 0.5)}, {"m": jnp.zeros(1)},
+                       jax.random.PRNGKey(0))
     data = SimpleNamespace(mean=jnp.zeros(25), std=jnp.ones(25), state_mean=jnp.zeros(25),
                            state_std=jnp.ones(25))
     save_state(Checkpointer(tmp_path / "vae" / "checkpoints"), state, data,
@@ -215,3 +209,23 @@ def test_L6_an_empty_newer_step_falls_back_with_a_warning(tmp_path):
     assert meta["config"] == {"a": 20}
     np.testing.assert_array_equal(got["params"]["dense"]["kernel"],
                                   2 * np.arange(6).reshape(2, 3))
+
+
+@pytest.mark.parametrize("target", [None, "params"])
+def test_L1_a_checkpoint_error_quotes_no_tensorstore_spec(target, tmp_path):
+    """L1: a checkpoint that orbax cannot read (here one saved before the checksums) is refused
+    in one line naming the folder and TensorStore's reason, without the TensorStore spec (a JSON
+    object of drivers and paths) its error text carries."""
+    ck = Checkpointer(tmp_path / "ck")
+    ck.save(1, _items(), {"config": {}})
+    step_dir = tmp_path / "ck" / "1"
+    (step_dir / "dexjax_sha256.json").unlink()
+    for f in (step_dir / "params").rglob("*"):
+        if f.is_file() and "METADATA" not in f.name:
+            f.write_bytes(b"garbage")
+    with pytest.raises(ValueError) as e:
+        Checkpointer(tmp_path / "ck").restore(
+            {"params": None if target is None else _items()["params"]})
+    msg = str(e.value)
+    assert msg.startswith(f"checkpoint {step_dir} is corrupt or unreadable: ") and "\n" not in msg
+    assert "tensorstore_spec" not in msg and '"driver"' not in msg and len(msg) < 400, msg

@@ -290,8 +290,9 @@ def test_a_quickstart_folder_of_other_settings_is_refused_before_any_work(tmp_pa
     before = (tmp_path / "config.json").read_text()
     gen = dataclasses.replace(cfg.prior.gen, num_sequences=48)
     changed = dataclasses.replace(cfg, prior=dataclasses.replace(cfg.prior, gen=gen))
+    # L1 (issue 26): the recorded value is named as config.json's, not a checkpoint's
     with pytest.raises(ValueError, match=r"other settings \(prior.gen.num_sequences: "
-                                         r"checkpoint 24 != requested 48"):
+                                         r"config.json 24 != requested 48"):
         run_quickstart(changed, tmp_path, log=lambda _: None)
     assert (tmp_path / "config.json").read_text() == before  # the record is not rewritten
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]  # nothing was made

@@ -46,3 +46,34 @@ def test_errors_name_the_file_and_field(tmp_path):
         load(path)
     with pytest.raises(ValueError, match="expected a Demo"):
         load(save(tmp_path / "e.npz", Trajectory(np.zeros((4, 25)), 30.0)), expect=Demo)
+
+
+@pytest.mark.parametrize("meta, words", [
+    ("{not json", "its '__meta__' entry is not valid JSON"),
+    ('["a list"]', "its '__meta__' entry is \"['a list']\"; expected a JSON object with kind"),
+    ('{"kind": "Demo"}', "expected a JSON object with kind and fps"),
+])
+def test_L1_a_malformed_meta_names_the_file(meta, words, tmp_path):
+    """L1: data.containers.load of a file whose __meta__ is not JSON, not an object or without
+    fps raises ValueError naming the file (not a bare KeyError / TypeError)."""
+    path = tmp_path / "m.npz"
+    np.savez(path, __meta__=np.array(meta), actions=np.zeros((2, 25)))
+    with pytest.raises(ValueError) as e:
+        load(path)
+    assert str(e.value).startswith(f"{path}: ") and words in str(e.value), str(e.value)
+
+
+def test_L1_a_text_file_named_npy_names_the_file(tmp_path):
+    """L1: a text file named .npy is refused as no .npy array, naming the file (np.load alone
+    says it "cannot load file containing pickled data")."""
+    from dexjax.data.containers import load_npy
+
+    path = tmp_path / "keypoints.npy"
+    path.write_text("0.1 0.2 0.3\n")
+    with pytest.raises(ValueError, match=r"keypoints.npy: not a NumPy .npy array file"):
+        load_npy(path)
+    np.save(path, np.ones((2, 3)))
+    np.testing.assert_array_equal(load_npy(path), np.ones((2, 3)))
+    np.save(path, np.ones(2, complex))
+    with pytest.raises(ValueError, match=r"holds dtype complex128; expected an array of real"):
+        load_npy(path)

@@ -36,7 +36,7 @@ import numpy as np
 
 from dexjax.commands import add_config_flags, output_file, output_folder
 from dexjax.configs import UsageError, dataclass_from_args
-from dexjax.data.containers import HandMotion, Trajectory, load, save
+from dexjax.data.containers import HandMotion, Trajectory, load, load_npy, save
 from dexjax.results import atomic_open
 from dexjax.retarget.config import RetargetConfig
 
@@ -128,7 +128,7 @@ def load_motion(path: Path, frame: str, fps: float) -> HandMotion:
     """One input file -> HandMotion (module docstring)."""
     if path.suffix == ".npz":
         return load(path, expect=HandMotion)
-    kp = np.load(path, allow_pickle=False)
+    kp = load_npy(path)
     if kp.ndim != 3 or kp.shape[1:] != (21, 3):
         raise ValueError(f"{path}: keypoints have shape {kp.shape}; expected [T, 21, 3] metres")
     meta = {"name": path.stem, "file": str(path), "frame": frame}

@@ -185,6 +185,23 @@ def save(path: str | Path, item: HandMotion | Trajectory | Demo) -> Path:
     return path
 
 
+def load_npy(path: str | Path) -> np.ndarray:
+    """The array of a NumPy ``.npy`` file of real numbers, or ValueError naming the file when it
+    is no .npy array (a text file named .npy, a pickle, a truncated file) or not real numbers."""
+    try:
+        a = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (ValueError, OSError, EOFError) as e:
+        raise ValueError(f"{path}: not a NumPy .npy array file ({type(e).__name__}: "
+                         f"{str(e)[:120]})") from None
+    if not isinstance(a, np.ndarray) or not (np.issubdtype(a.dtype, np.integer)
+                                             or np.issubdtype(a.dtype, np.floating)):
+        kind = "an .npz archive" if not isinstance(a, np.ndarray) else f"dtype {a.dtype}"
+        raise ValueError(f"{path}: holds {kind}; expected an array of real numbers")
+    return a
+
+
 def load(path: str | Path, expect: type | None = None):
     """Read a file written by ``save``. ``expect`` (a class) checks the kind.
 
@@ -200,7 +217,13 @@ def load(path: str | Path, expect: type | None = None):
         raise ValueError(f"{path}: not a readable dexjax .npz file ({type(e).__name__}: {e})") from e
     if _META_KEY not in arrays:
         raise ValueError(f"{path}: no '{_META_KEY}' entry; not a file written by dexjax.data.save")
-    meta = json.loads(str(arrays.pop(_META_KEY)))
+    try:
+        meta = json.loads(str(arrays.pop(_META_KEY)))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: its '{_META_KEY}' entry is not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or "fps" not in meta:
+        raise ValueError(f"{path}: its '{_META_KEY}' entry is {str(meta)[:80]!r}; expected a JSON "
+                         "object with kind and fps (a file written by dexjax.data.save)")
     cls = _KINDS.get(meta.get("kind"))
     if cls is None:
         raise ValueError(f"{path}: unknown kind {meta.get('kind')!r}")

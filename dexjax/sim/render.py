@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from dexjax import spaces
+from dexjax.data.containers import load_npy
 from dexjax.hand import model as hand_model
 from dexjax.results import atomic_path
 from dexjax.sim import scripted
@@ -107,7 +108,7 @@ def kinematic_state(m: mujoco.MjModel, action: np.ndarray, cube_pos: np.ndarray)
 
 def load_pose_action(path: str | Path, frame: int = -1) -> np.ndarray:
     """A [25] action from a .npy file of one action [25] or a sequence [T, 25] (row ``frame``)."""
-    a = np.load(path)
+    a = load_npy(path)
     if a.ndim == 2:
         if not -a.shape[0] <= frame < a.shape[0]:
             raise ValueError(f"frame {frame} is outside the {a.shape[0]} actions in {path}")

@@ -19,6 +19,7 @@ import contextlib
 import errno
 import json
 import logging
+import re
 import shutil
 import warnings
 from collections.abc import Iterator, Mapping
@@ -45,15 +46,17 @@ def tree_signature(tree: Any) -> dict[str, list]:
     return sig
 
 
-def config_differences(saved: Mapping[str, Any], expected: Mapping[str, Any]) -> list[str]:
-    """Human-readable differences between two config dicts (nested dicts compared by key)."""
+def config_differences(saved: Mapping[str, Any], expected: Mapping[str, Any],
+                       saved_in: str = "checkpoint") -> list[str]:
+    """Human-readable differences between two config dicts (nested dicts compared by key);
+    ``saved_in`` names where ``saved`` comes from ("checkpoint", "config.json")."""
     out = []
     for k in sorted(set(saved) | set(expected)):
         a, b = saved.get(k, "<missing>"), expected.get(k, "<missing>")
         if isinstance(a, Mapping) and isinstance(b, Mapping):
-            out.extend(f"{k}.{d}" for d in config_differences(a, b))
+            out.extend(f"{k}.{d}" for d in config_differences(a, b, saved_in))
         elif a != b:
-            out.append(f"{k}: checkpoint {a!r} != requested {b!r}")
+            out.append(f"{k}: {saved_in} {a!r} != requested {b!r}")
     return out
 
 
@@ -143,7 +146,7 @@ class Checkpointer:
         except Exception as e:  # orbax raises many kinds; report which folder is broken
             raise ValueError(
                 f"checkpoint {self.directory / str(step)} is corrupt or unreadable (meta): "
-                f"{type(e).__name__}: {str(e)[:300]}"
+                f"{_reason(e)}"
             ) from e
         return step, dict(out["meta"])
 
@@ -190,17 +193,17 @@ class Checkpointer:
                     )
         # every leaf restored onto this process's first device: the sharding saved with the
         # checkpoint names the devices that wrote it (a CPU), which another machine lacks
-        args = {
-            k: ocp.args.StandardRestore(jax.tree.map(
-                _abstract, self._saved_tree(step, k) if t is None else t))
-            for k, t in targets.items()
-        }
         try:
+            args = {
+                k: ocp.args.StandardRestore(jax.tree.map(
+                    _abstract, self._saved_tree(step, k) if t is None else t))
+                for k, t in targets.items()
+            }
             out = self._manager.restore(step, args=ocp.args.Composite(**args))
         except Exception as e:
             raise ValueError(
                 f"checkpoint {self.directory / str(step)} is corrupt or unreadable: "
-                f"{type(e).__name__}: {str(e)[:300]}"
+                f"{_reason(e)}"
             ) from e
         # orbax returns arrays committed to a device; jit treats those as another signature than
         # freshly created ones and recompiles, so hand back plain (uncommitted) arrays
@@ -277,6 +280,16 @@ def _abstract(x: Any) -> jax.ShapeDtypeStruct:
         np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype,
         sharding=jax.sharding.SingleDeviceSharding(jax.local_devices()[0]),
     )
+
+
+def _reason(e: BaseException) -> str:
+    """An orbax / TensorStore error in a few words: its type and first line, without the
+    TensorStore spec (a JSON object of drivers and paths) that its text quotes."""
+    text = (str(e).strip().splitlines() or [""])[0]
+    text = re.split(r"\s*\[tensorstore_spec|\s*'?\{\\?\"", text, maxsplit=1)[0].rstrip(" :;,")
+    if len(text) > 240:  # nested "Error opening ...: " clauses; the cause comes last
+        text = "..." + text[-240:]
+    return f"{type(e).__name__}: {text}"
 
 
 def _file_hashes(step_dir: Path) -> dict[str, str]:
