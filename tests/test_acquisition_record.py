@@ -137,3 +137,34 @@ def test_end_to_end_recording_to_policy_data(recorded, tmp_path):
     data = make_policy_data([demo], norm)
     assert data.states.shape == (demo.num_frames, ACTION_DIM)
     assert np.isfinite(np.asarray(data.object_pose)).all()
+
+
+def _still_track(frames=10, fps=25.0):
+    t = np.arange(frames) / fps
+    wrist = np.tile([0.0, 0.2, 0.1, 1.0, 0.0, 0.0, 0.0], (frames, 1))
+    return tk.TagTrack(t, np.eye(4), {}, wrist, np.full((frames, 7), np.nan),
+                       np.ones(frames, bool), np.zeros(frames, bool))
+
+
+def _glove(times):
+    n = len(times)
+    return gr.GloveRecording(np.asarray(times, float), np.zeros((n, 21, 3)), np.zeros((n, 3)),
+                             np.tile([1.0, 0, 0, 0], (n, 1)), {})
+
+
+def test_L7_glove_timestamps_all_equal_are_refused():
+    """L7: a glove recording whose 95 samples share one timestamp is refused, not reduced to
+    one sample."""
+    with pytest.raises(ValueError, match=r"all 95 samples have the time 3.0 s; expected "
+                       r"increasing timestamps"):
+        rc.assemble(_still_track(), _glove(np.full(95, 3.0)), rc.RecordConfig(), 25.0)
+
+
+def test_L7_a_glove_offset_beyond_the_video_is_refused():
+    """L7: --glove-offset-s 1e9 puts the glove past the video: refused (no frame would have
+    keypoints), naming the offset; a small offset still records."""
+    glove = _glove(np.arange(20) / 50.0)
+    with pytest.raises(ValueError, match=r"glove offset of 1e\+09 s\) does not overlap the video"):
+        rc.assemble(_still_track(), glove, rc.RecordConfig(glove_offset_s=1e9), 25.0)
+    motion = rc.assemble(_still_track(), glove, rc.RecordConfig(glove_offset_s=0.01), 25.0)
+    assert np.isfinite(motion.keypoints).all(axis=(1, 2)).sum() >= 8

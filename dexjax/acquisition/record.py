@@ -170,6 +170,9 @@ def assemble(track: tk.TagTrack, rec: gr.GloveRecording | None, cfg: RecordConfi
     """
     if not track.wrist_valid.any():
         raise ValueError("the wrist tag was never detected: no wrist pose to build a HandMotion")
+    if rec is not None and rec.times.size > 1 and np.ptp(rec.times) <= 0:
+        raise ValueError(f"glove recording: all {rec.times.size} samples have the time "
+                         f"{float(rec.times[0])!r} s; expected increasing timestamps")
     fps = cfg.fps if cfg.fps > 0 else video_fps
     kcfg = dataclasses.replace(cfg.kalman, out_fps=fps)
     out_t = kf.output_times(track.times, fps)
@@ -189,6 +192,12 @@ def assemble(track: tk.TagTrack, rec: gr.GloveRecording | None, cfg: RecordConfi
         kp = np.full((out_t.shape[0], 21, 3), np.nan)
     missing = ~np.isfinite(wrist).all(axis=1)
     kp[missing] = np.nan
+    if rec is not None and not np.isfinite(kp).all(axis=(1, 2)).any():
+        span = float(rec.times[-1] - rec.times[0])
+        raise ValueError(f"the glove recording (0 to {span:.3g} s, shifted by a glove offset of "
+                         f"{offset:g} s) does not overlap the video ({out_t[0]:.3g} to "
+                         f"{out_t[-1]:.3g} s): no frame has glove keypoints; check "
+                         "--glove-offset-s")
     meta = {"name": cfg.name, "source": "dexjax record",
             "video_frames": int(track.times.shape[0]),
             "wrist_detections": int(track.wrist_valid.sum()),
