@@ -74,7 +74,7 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
         info = json.loads((root / INFO_PATH).read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{root / INFO_PATH} is not valid JSON: {e}") from None
-    if not isinstance(info, dict):
+    if not isinstance(info, dict):  # noqa: TRY004 - bad file content, as every refusal here
         raise ValueError(f"{root / INFO_PATH} holds a JSON {type(info).__name__}; expected an "
                          "object (LeRobot's info.json)")
     check_layout(info, root)
