@@ -74,9 +74,9 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
         info = json.loads((root / INFO_PATH).read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{root / INFO_PATH} is not valid JSON: {e}") from None
-    if not isinstance(info, dict):  # noqa: TRY004 - bad file content, as every refusal here
-        raise ValueError(f"{root / INFO_PATH} holds a JSON {type(info).__name__}; expected an "
-                         "object (LeRobot's info.json)")
+    if not isinstance(info, dict):  # bad file content: a ValueError, as every refusal here
+        what = f"{root / INFO_PATH} holds a JSON {type(info).__name__}"
+        raise ValueError(f"{what}; expected an object (LeRobot's info.json)")  # noqa: TRY004
     check_layout(info, root)
     fps = info.get("fps")
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < math.inf:
