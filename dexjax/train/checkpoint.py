@@ -213,7 +213,11 @@ class Checkpointer:
 
     def _saved_tree(self, step: int, name: str) -> Any:
         """The saved pytree of item ``name`` at ``step`` as array metadata (shapes, dtypes)."""
-        meta = ocp.StandardCheckpointHandler().metadata(self.directory / str(step) / name)
+        handler = ocp.StandardCheckpointHandler()
+        try:
+            meta = handler.metadata(self.directory / str(step) / name)
+        finally:
+            handler.close()  # a failed read leaves no event loop behind for the GC to close
         return getattr(meta, "tree", meta)
 
     def _complete(self, step: int) -> bool:
