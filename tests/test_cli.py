@@ -290,8 +290,9 @@ def test_a_quickstart_folder_of_other_settings_is_refused_before_any_work(tmp_pa
     before = (tmp_path / "config.json").read_text()
     gen = dataclasses.replace(cfg.prior.gen, num_sequences=48)
     changed = dataclasses.replace(cfg, prior=dataclasses.replace(cfg.prior, gen=gen))
+    # L1 (issue 26): the recorded value is named as config.json's, not a checkpoint's
     with pytest.raises(ValueError, match=r"other settings \(prior.gen.num_sequences: "
-                                         r"checkpoint 24 != requested 48"):
+                                         r"config.json 24 != requested 48"):
         run_quickstart(changed, tmp_path, log=lambda _: None)
     assert (tmp_path / "config.json").read_text() == before  # the record is not rewritten
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]  # nothing was made
@@ -458,3 +459,92 @@ def test_quickstart_checks_its_settings_before_any_work(flags, words, tmp_path, 
     code, _, err = run(["quickstart", "--scale", "tiny", *flags, "--out", tmp_path / "q"], capsys)
     assert code == 2 and len(err) == 1 and all(w in err[0] for w in words), err
     assert not (tmp_path / "q").exists()
+
+
+@pytest.mark.parametrize("flag, field", [
+    ("prior.gen.pose-noise-deg", "GeneratorConfig.pose_noise_deg"),
+    ("prior.gen.bone-jitter", "GeneratorConfig.bone_jitter"),
+    ("prior.gen.wrist-range-m", "GeneratorConfig.wrist_range_m"),
+    ("prior.gen.wrist-rot-deg", "GeneratorConfig.wrist_rot_deg"),
+    ("demos.demonstrator.pre-insert-dy", "DemonstratorConfig.pre_insert_dy"),
+    ("demos.demonstrator.lift-height", "DemonstratorConfig.lift_height"),
+    ("demos.demonstrator.retreat-height", "DemonstratorConfig.retreat_height"),
+])
+def test_quickstart_refuses_a_nan_setting_before_any_work(flag, field, tmp_path, capsys):
+    """M6: each float field that took NaN is refused in one line naming the field and the value,
+    before the results folder exists."""
+    code, _, err = run(["quickstart", "--scale", "tiny", f"--{flag}", "nan",
+                        "--out", tmp_path / "q"], capsys)
+    assert code == 2 and len(err) == 1 and f"{field} is nan; expected a finite" in err[0], err
+    assert not (tmp_path / "q").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["record", "--listen-glove", "{tmp}/g.jsonl", "--seconds", "-5"],
+     "argument --seconds: '-5': expected a finite number > 0"),
+    (["record", "--listen-glove", "{tmp}/g.jsonl", "--seconds", "nan"],
+     "argument --seconds: 'nan': expected a finite number > 0"),
+    (["record", "--video", "{tmp}", "--camera", "{tmp}", "--out", "{tmp}/m.npz", "--video-fps",
+      "0"], "argument --video-fps: '0': expected a finite number > 0"),
+    (["vae", "train", "--prior", "{tmp}", "--out", "{tmp}/vae", "--stop-after", "-1"],
+     "argument --stop-after: '-1': expected an int >= 0"),
+    (["quickstart", "--scale", "tiny", "--eval.keep-rollouts", "-1", "--out", "{tmp}/q"],
+     "EvalConfig.keep_rollouts must be an int >= 0, got -1"),
+])
+def test_L1_L2_bad_numbers_are_refused_naming_the_flag(argv, words, tmp_path, capsys):
+    """L1, L2: a negative or NaN duration, a zero video rate, a negative --stop-after or
+    --eval.keep-rollouts are refused in one line naming the flag and value (not an internal
+    object: LineProgress, KalmanConfig.out_fps), before anything is written or listened to."""
+    code, out, err = run([a.format(tmp=tmp_path) for a in argv], capsys)
+    assert code == 2 and len(err) == 1 and words in err[0], err
+    assert "listening" not in out and sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_L3_evaluate_accepts_a_step_folder_as_policy(tmp_path, monkeypatch, capsys):
+    """L3: `evaluate --policy P/checkpoints/20` loads step 20 of P's checkpoints (not the
+    latest) and finds the task saved in P."""
+    from dexjax.commands import evaluate as evaluate_command
+
+    step = tmp_path / "P" / "checkpoints" / "20"
+    step.mkdir(parents=True)
+    (tmp_path / "P" / "task.json").write_text("{}")
+    calls = []
+
+    def load(path, step=None):
+        calls.append((path, step))
+        raise Stop
+
+    monkeypatch.setattr(policy_checkpoint, "load_policy", load)
+    code, _, err = run(["evaluate", "--policy", step], capsys)
+    assert code == 1 and calls == [(str(step.parent), 20)], (calls, err)
+    assert evaluate_command.saved_task(step.parent) == tmp_path / "P" / "task.json"
+
+
+def test_L9_demos_show_refuses_a_folder_missing_a_demo_file(tmp_path, capsys):
+    """L9: `demos show` of a folder whose index lists demo_001.npz, which is gone, says so in
+    one line (exit 1) instead of printing the index's "2/2 passed validation"."""
+    records = [{"name": f"demo_{i:03d}", "file": f"demo_{i:03d}.npz", "passed": True,
+                "success": True, "frames": 10, "raw_frames": 10, "replay_error": 0.001,
+                "final_dist_goal": 0.01, "lifted": True, "reason": ""} for i in range(2)]
+    (tmp_path / "index.json").write_text(json.dumps({
+        "demos": records, "num_passed": 2, "num_demos": 2, "num_success": 2,
+        "goal": [0.4, 0.0, 0.1], "reference": "demo_000"}))
+    (tmp_path / "demo_000.npz").write_bytes(b"")
+    code, out, err = run(["demos", "show", tmp_path], capsys)
+    assert code == 1 and "passed validation" not in out and len(err) == 1
+    assert (f"{tmp_path}: 1 of the 2 demo files its index.json lists are missing (demo_001.npz)"
+            in err[0])
+    (tmp_path / "demo_001.npz").write_bytes(b"")
+    code, out, _ = run(["demos", "show", tmp_path], capsys)
+    assert code == 0 and "2/2 passed validation" in out
+
+
+@pytest.mark.parametrize("target", ["loop", "nowhere"])
+def test_L4_an_out_that_is_a_symlink_loop_is_refused_before_the_work(target, tmp_path, no_work,
+                                                                       capsys):
+    """L4: `evaluate --out` a symlink loop (or a symlink to nothing) is refused when the
+    command line is read, not after the episodes ran."""
+    (tmp_path / "loop").symlink_to(tmp_path / target)
+    code, _, err = run(["evaluate", "--policy", tmp_path, "--out", tmp_path / "loop"], capsys)
+    assert code == 2 and len(err) == 1
+    assert f"{tmp_path / 'loop'} is a symlink to nothing (broken, or a loop)" in err[0], err

@@ -238,3 +238,64 @@ def test_import_lerobot_refuses_path_escape(exported, tmp_path, name):
         import_lerobot(root, tmp_path / "a" / "b" / "out", log=lambda s: None)
     written = [p for p in tmp_path.rglob("*") if p.is_file() and root not in p.parents]
     assert written == []  # neither in --out nor two folders up
+
+
+def tiny_episode(name="demo_000", frames=8):
+    from dexjax.lerobot.layout import Episode
+
+    a = np.zeros((frames, 25))
+    obj = np.tile([0.4, 0.0, 0.05, 1.0, 0.0, 0.0, 0.0], (frames, 1))
+    return Episode(a, a.copy(), obj, {"name": name}, (obj[0, :3], a[0], 0))
+
+
+def test_export_refuses_nan_action_rows(tmp_path):
+    """M10: an episode with NaN action rows is refused before anything is written, naming the
+    episode, the field and the rows (a dataset holding them is refused by every reader)."""
+    e = tiny_episode()
+    e.actions[[2, 3, 4, 5, 6]] = np.nan
+    with pytest.raises(ValueError) as err:
+        write_lerobot(tmp_path / "ds", [e], 30.0, log=lambda s: None)
+    assert str(err.value) == ("demo 'demo_000': actions has NaN or infinite values at 5 frames "
+                              "(first [2, 3, 4, 5, 6]); expected finite values")
+    assert not (tmp_path / "ds").exists()
+
+
+def test_import_refuses_all_zero_object_quaternions(tmp_path):
+    """M10: an episode whose object quaternion is (0, 0, 0, 0) at some frames is refused when
+    read, naming the episode and the frames, not replayed and passed."""
+    e = tiny_episode()
+    e.object_pose[[1, 4], 3:7] = 0.0
+    write_lerobot(tmp_path / "ds", [e], 30.0, log=lambda s: None)
+    with pytest.raises(ValueError, match=r"episode 'demo_000' has an all-zero object quaternion "
+                       r"at 2 of 8 frames \(first \[1, 4\]\); expected unit quaternions"):
+        import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("info, words", [
+    (lambda i: {k: v for k, v in i.items() if k != "fps"}, "info.json: fps is None; expected a"),
+    (lambda i: {**i, "fps": "thirty"}, "info.json: fps is 'thirty'; expected a number"),
+    (lambda i: [i], "info.json holds a JSON list; expected an object"),
+    (None, "info.json is not valid JSON: "),
+])
+def test_L1_lerobot_info_json_errors_name_the_file(info, words, tmp_path):
+    """L1: an info.json without fps, with fps "thirty", holding a list or invalid JSON is
+    refused naming the file (not KeyError 'fps', AttributeError or a bare JSON error)."""
+    write_lerobot(tmp_path / "ds", [tiny_episode()], 30.0, log=lambda s: None)
+    path = tmp_path / "ds" / "meta" / "info.json"
+    path.write_text("{not json" if info is None else json.dumps(info(json.loads(
+        path.read_text()))))
+    with pytest.raises(ValueError) as e:
+        import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)
+    assert str(e.value).startswith(str(path)) and words in str(e.value), str(e.value)
+
+
+def test_L1_lerobot_data_without_an_index_column_names_the_file(tmp_path):
+    """L1: a data file without the `index` column is refused naming the file and the column
+    (not pyarrow's FieldRef text)."""
+    write_lerobot(tmp_path / "ds", [tiny_episode()], 30.0, log=lambda s: None)
+    path = next((tmp_path / "ds" / "data").glob("*/*.parquet"))
+    table = pq.read_table(path)
+    pq.write_table(table.drop(["index"]), path)
+    with pytest.raises(ValueError, match=r"file-000.parquet: no column 'index'; expected the "):
+        import_lerobot(tmp_path / "ds", tmp_path / "out", log=lambda s: None)

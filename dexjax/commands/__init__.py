@@ -5,6 +5,7 @@ is read (before any work starts)."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 
@@ -38,6 +39,28 @@ def add_config_flags(parser, cls: type, prefix: str = "", base=None) -> None:
     add_dataclass_args(parser, cls, prefix, base, config_choices())
 
 
+def positive_float(text: str) -> float:
+    """argparse type of a finite number > 0 (a duration, a rate): the error names the text."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
+    return v
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type of an int >= 0 (a count): the error names the text."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an int >= 0")
+    return v
+
+
 def existing_path(text: str) -> str:
     """argparse type of an input file or folder: ``text``, or an error naming it when nothing is
     there (a mistyped input is never created by the command)."""
@@ -69,6 +92,10 @@ def output_file(text: str) -> str:
 def _check_writable(folder: Path, text: str) -> None:
     """The nearest existing folder of ``folder`` (itself or an ancestor) must be a writable
     folder; the error names ``text`` (the path as given) and the culprit."""
+    for p in (folder, *folder.parents):  # exists() is False for these: mkdir would fail late
+        if p.is_symlink() and not p.exists():
+            raise argparse.ArgumentTypeError(f"{text}: {p} is a symlink to nothing (broken, or "
+                                             "a loop); expected a folder")
     existing = next(p for p in (folder, *folder.parents) if p.exists())  # "/" or "." at last
     if not existing.is_dir():
         raise argparse.ArgumentTypeError(f"{text}: {existing} is a file, not a folder")

@@ -19,7 +19,7 @@ from dexjax.data.preprocess import preprocess as run_preprocess
 from dexjax.lerobot.layout import CODEBASE_VERSION, INFO_PATH, VECTORS, Episode, require_pyarrow
 from dexjax.sim.cenv import CEnv
 from dexjax.sim.demos import DemosConfig, check_demo, write_dataset
-from dexjax.spaces import OBJ_POS
+from dexjax.spaces import OBJ_POS, OBJ_QUAT
 
 # ------------------------------------------------------------------------------------- reading
 
@@ -70,12 +70,27 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
     root = Path(root)
     if not (root / INFO_PATH).is_file():
         raise ValueError(f"{root}: no {INFO_PATH}; expected a LeRobot v3.0 dataset folder")
-    info = json.loads((root / INFO_PATH).read_text())
+    try:
+        info = json.loads((root / INFO_PATH).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{root / INFO_PATH} is not valid JSON: {e}") from None
+    if not isinstance(info, dict):  # bad file content: a ValueError, as every refusal here
+        what = f"{root / INFO_PATH} holds a JSON {type(info).__name__}"
+        raise ValueError(f"{what}; expected an object (LeRobot's info.json)")  # noqa: TRY004
     check_layout(info, root)
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < math.inf:
+        raise ValueError(f"{root / INFO_PATH}: fps is {fps!r}; expected a number of frames per "
+                         "second > 0")
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise ValueError(f"{root}: no data/*/*.parquet files")
     cols = ["index", "episode_index", *VECTORS]
+    for f in files:
+        missing = [c for c in cols if c not in pq.read_schema(f).names]
+        if missing:
+            raise ValueError(f"{f}: no column {', '.join(map(repr, missing))}; expected the "
+                             f"columns {cols}")
     table = pa.concat_tables([pq.read_table(f, columns=cols) for f in files])
     order = np.argsort(np.asarray(table.column("index")), kind="stable")
     ep = np.asarray(table.column("episode_index"))[order]
@@ -88,6 +103,11 @@ def read_lerobot(root: str | Path) -> tuple[list[Episode], float, dict]:
         meta = metas.get(i, {"name": f"episode_{i:03d}"})
         o = vec["observation.object_pose"][rows].astype(float)
         a = vec["action"][rows].astype(float)
+        zero = np.flatnonzero(np.linalg.norm(o[:, OBJ_QUAT], axis=1) < 1e-6)
+        if len(zero):  # no orientation at all: a replay or a policy would read garbage
+            raise ValueError(f"{root}: episode {meta.get('name')!r} has an all-zero object "
+                             f"quaternion at {len(zero)} of {len(o)} frames (first "
+                             f"{zero[:5].tolist()}); expected unit quaternions (w, x, y, z)")
         episodes.append(Episode(a, vec["observation.state"][rows].astype(float), o, meta,
                                 (o[0, OBJ_POS], a[0], 0)))
     return episodes, float(info["fps"]), info

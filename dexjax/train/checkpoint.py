@@ -4,13 +4,25 @@ A checkpoint directory holds one sub-folder per saved step. Each step stores nam
 (e.g. ``params``, ``opt_state``, ``extra`` = step, key, normalisation mean/std) and one JSON
 ``meta`` dict (the run's config and the shapes/dtypes of every saved leaf). Restoring against a
 target checks those shapes first, so a mismatched checkpoint gives a ValueError that names the
-leaves, and a corrupt one a ValueError that names the folder. ``open_run`` opens the checkpoints
-of a results folder (or the checkpoint folder itself) and checks which trainer wrote them.
+leaves, and a corrupt one a ValueError that names the folder. Each step folder also holds
+``dexjax_sha256.json``, the sha256 of every file orbax wrote there, checked before any item is
+restored: a flipped byte that orbax would read as other numbers is refused, naming the folder (a
+step saved by a dexjax before these checksums has none and loads unchecked). A save that runs
+out of disk space is one OSError naming the folder and the space left, its partial step removed.
+``open_run`` opens the checkpoints of a results folder (or the checkpoint folder itself) and
+checks which trainer wrote them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+import errno
+import json
+import logging
+import re
+import shutil
+import warnings
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +30,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+
+from dexjax.results import atomic_write_text, sha256_file
+
+# beside orbax's files in every step folder: {"files": {relative path: sha256}}
+CHECKSUMS = "dexjax_sha256.json"
 
 
 def tree_signature(tree: Any) -> dict[str, list]:
@@ -29,15 +46,17 @@ def tree_signature(tree: Any) -> dict[str, list]:
     return sig
 
 
-def config_differences(saved: Mapping[str, Any], expected: Mapping[str, Any]) -> list[str]:
-    """Human-readable differences between two config dicts (nested dicts compared by key)."""
+def config_differences(saved: Mapping[str, Any], expected: Mapping[str, Any],
+                       saved_in: str = "checkpoint") -> list[str]:
+    """Human-readable differences between two config dicts (nested dicts compared by key);
+    ``saved_in`` names where ``saved`` comes from ("checkpoint", "config.json")."""
     out = []
     for k in sorted(set(saved) | set(expected)):
         a, b = saved.get(k, "<missing>"), expected.get(k, "<missing>")
         if isinstance(a, Mapping) and isinstance(b, Mapping):
-            out.extend(f"{k}.{d}" for d in config_differences(a, b))
+            out.extend(f"{k}.{d}" for d in config_differences(a, b, saved_in))
         elif a != b:
-            out.append(f"{k}: checkpoint {a!r} != requested {b!r}")
+            out.append(f"{k}: {saved_in} {a!r} != requested {b!r}")
     return out
 
 
@@ -73,8 +92,51 @@ class Checkpointer:
             raise ValueError("Checkpointer.save: 'meta' is reserved for the JSON metadata")
         meta = {**meta, "items": {k: tree_signature(v) for k, v in items.items()}}
         args = {k: ocp.args.StandardSave(v) for k, v in items.items()}
-        self._manager.save(int(step), args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **args))
-        self._manager.wait_until_finished()
+        try:
+            with _orbax_log_held() as held:
+                self._manager.save(int(step),
+                                   args=ocp.args.Composite(meta=ocp.args.JsonSave(meta), **args))
+                self._manager.wait_until_finished()
+            held.release()
+        except Exception as e:
+            if not _disk_full(e):
+                raise
+            self._remove_partial(int(step))
+            raise OSError(errno.ENOSPC, f"checkpoint {self.directory}: the disk is full while "
+                          f"saving step {int(step)} ({_free_space(self.directory)} free there); "
+                          "free some space and run the same command again") from None
+        step_dir = self.directory / str(int(step))
+        atomic_write_text(step_dir / CHECKSUMS, json.dumps({"files": _file_hashes(step_dir)}))
+
+    def verify(self, step: int) -> None:
+        """Check the files of ``step`` against the checksums saved with them (a step without
+        checksums, of an older dexjax, passes unchecked). Raises ValueError naming the folder
+        and the first files that differ."""
+        step_dir = self.directory / str(step)
+        recorded = step_dir / CHECKSUMS
+        if not recorded.is_file():
+            return
+        try:
+            want = json.loads(recorded.read_text())["files"]
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"checkpoint {step_dir} is corrupt: its {CHECKSUMS} is unreadable "
+                             f"({type(e).__name__})") from None
+        have = _file_hashes(step_dir)
+        bad = sorted(f for f, h in want.items() if have.get(f) != h)
+        if bad:
+            raise ValueError(
+                f"checkpoint {step_dir} is corrupt: {len(bad)} of its {len(want)} files differ "
+                f"from the checksums saved with them ({', '.join(bad[:3])}); restore the folder "
+                "from a copy or train again")
+
+    def _remove_partial(self, step: int) -> None:
+        """Remove what a failed save of ``step`` left: orbax's temporary folder, or a step
+        folder without checksums."""
+        for p in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
+            shutil.rmtree(p, ignore_errors=True)
+        if (self.directory / str(step)).is_dir() and not (
+                self.directory / str(step) / CHECKSUMS).exists():
+            shutil.rmtree(self.directory / str(step), ignore_errors=True)
 
     def read_meta(self, step: int | None = None) -> tuple[int, dict]:
         """(step, meta) of ``step`` (default: the latest)."""
@@ -84,7 +146,7 @@ class Checkpointer:
         except Exception as e:  # orbax raises many kinds; report which folder is broken
             raise ValueError(
                 f"checkpoint {self.directory / str(step)} is corrupt or unreadable (meta): "
-                f"{type(e).__name__}: {str(e)[:300]}"
+                f"{_reason(e)}"
             ) from e
         return step, dict(out["meta"])
 
@@ -107,6 +169,7 @@ class Checkpointer:
             ValueError: a corrupt checkpoint, or a target whose leaves don't match the saved ones.
         """
         step, meta = self.read_meta(step)
+        self.verify(step)
         saved = meta.get("items", {})
         for name, target in targets.items():
             if name not in saved:
@@ -130,17 +193,17 @@ class Checkpointer:
                     )
         # every leaf restored onto this process's first device: the sharding saved with the
         # checkpoint names the devices that wrote it (a CPU), which another machine lacks
-        args = {
-            k: ocp.args.StandardRestore(jax.tree.map(
-                _abstract, self._saved_tree(step, k) if t is None else t))
-            for k, t in targets.items()
-        }
         try:
+            args = {
+                k: ocp.args.StandardRestore(jax.tree.map(
+                    _abstract, self._saved_tree(step, k) if t is None else t))
+                for k, t in targets.items()
+            }
             out = self._manager.restore(step, args=ocp.args.Composite(**args))
         except Exception as e:
             raise ValueError(
                 f"checkpoint {self.directory / str(step)} is corrupt or unreadable: "
-                f"{type(e).__name__}: {str(e)[:300]}"
+                f"{_reason(e)}"
             ) from e
         # orbax returns arrays committed to a device; jit treats those as another signature than
         # freshly created ones and recompiles, so hand back plain (uncommitted) arrays
@@ -150,15 +213,32 @@ class Checkpointer:
 
     def _saved_tree(self, step: int, name: str) -> Any:
         """The saved pytree of item ``name`` at ``step`` as array metadata (shapes, dtypes)."""
-        meta = ocp.StandardCheckpointHandler().metadata(self.directory / str(step) / name)
+        handler = ocp.StandardCheckpointHandler()
+        try:
+            meta = handler.metadata(self.directory / str(step) / name)
+        finally:
+            handler.close()  # a failed read leaves no event loop behind for the GC to close
         return getattr(meta, "tree", meta)
+
+    def _complete(self, step: int) -> bool:
+        """Whether step folder ``step`` holds a saved checkpoint (its checksums, or for a step
+        without them its meta item), not an empty or half-removed folder."""
+        d = self.directory / str(step)
+        return (d / CHECKSUMS).is_file() or any(p.is_file() for p in (d / "meta").glob("*"))
 
     def _resolve(self, step: int | None) -> int:
         steps = self.all_steps()
         if not steps:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
-        if step is None:
-            return max(steps)
+        if step is None:  # the newest step that holds a checkpoint; a newer empty one warns
+            good = [s for s in steps if self._complete(s)]
+            if not good:
+                raise FileNotFoundError(f"no complete checkpoint in {self.directory}: the step "
+                                        f"folders {steps} are empty or hold no meta")
+            for s in sorted(x for x in steps if x > max(good)):
+                warnings.warn(f"checkpoint {self.directory / str(s)} is empty or incomplete; "
+                              f"loading step {max(good)}", RuntimeWarning, stacklevel=3)
+            return max(good)
         if step not in steps:
             raise FileNotFoundError(
                 f"no checkpoint of step {step} in {self.directory}; has {steps}"
@@ -185,7 +265,8 @@ def open_run(path: str | Path, kind: str,
 
     Raises:
         FileNotFoundError: no checkpoint in the folder, or not that step.
-        ValueError: a checkpoint of another kind or without its model's config, or a corrupt one.
+        ValueError: a checkpoint of another kind or without its model's config, or a corrupt one
+            (its files differ from their checksums).
     """
     path = Path(path)
     ckpt = Checkpointer(path / "checkpoints" if (path / "checkpoints").is_dir() else path)
@@ -193,6 +274,7 @@ def open_run(path: str | Path, kind: str,
     name, config_key = _KINDS[kind]
     if meta.get("kind") != kind or config_key not in meta.get("config", {}):
         raise ValueError(f"{ckpt.directory}: not a {name} checkpoint (kind={meta.get('kind')!r})")
+    ckpt.verify(step)  # before the caller builds its model's shapes to restore into
     return ckpt, step, meta
 
 
@@ -202,3 +284,72 @@ def _abstract(x: Any) -> jax.ShapeDtypeStruct:
         np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype,
         sharding=jax.sharding.SingleDeviceSharding(jax.local_devices()[0]),
     )
+
+
+def _reason(e: BaseException) -> str:
+    """An orbax / TensorStore error in a few words: its type and first line, without the
+    TensorStore spec (a JSON object of drivers and paths) that its text quotes."""
+    text = (str(e).strip().splitlines() or [""])[0]
+    text = re.split(r"\s*\[tensorstore_spec|\s*'?\{\\?\"", text, maxsplit=1)[0].rstrip(" :;,")
+    if len(text) > 240:  # nested "Error opening ...: " clauses; the cause comes last
+        text = "..." + text[-240:]
+    return f"{type(e).__name__}: {text}"
+
+
+def _file_hashes(step_dir: Path) -> dict[str, str]:
+    """{relative POSIX path: sha256} of every file in a step folder but the checksums."""
+    return {f.relative_to(step_dir).as_posix(): sha256_file(f)
+            for f in sorted(step_dir.rglob("*")) if f.is_file() and f.name != CHECKSUMS}
+
+
+def _disk_full(e: BaseException) -> bool:
+    """An error of a write that found no space left (an OSError ENOSPC, or tensorstore's or
+    orbax's wrapping of one, which keep only its text)."""
+    while e is not None:
+        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+            return True
+        if "No space left on device" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _free_space(path: Path) -> str:
+    """The free space of the disk holding ``path`` (or its nearest existing parent), e.g.
+    "12.0 MB"."""
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    try:
+        free = shutil.disk_usage(path).free
+    except OSError:
+        return "unknown space"
+    return f"{free / 1e6:.1f} MB"
+
+
+class _Held:
+    def __init__(self, logger: logging.Logger):
+        self.logger, self.records = logger, []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        self.records.append(record)
+        return False
+
+    def release(self) -> None:
+        """Emit the held records (the save went through: its warnings are worth reading)."""
+        for r in self.records:
+            self.logger.handle(r)
+        self.records = []
+
+
+@contextlib.contextmanager
+def _orbax_log_held() -> Iterator[_Held]:
+    """Hold what orbax logs (through absl's logger) during a save: a failing save logs a
+    traceback from each of its writers before it raises, the error itself is what to show. The
+    caller releases the records once the save went through."""
+    logger = logging.getLogger("absl")
+    held = _Held(logger)
+    logger.addFilter(held.filter)
+    try:
+        yield held
+    finally:
+        logger.removeFilter(held.filter)
