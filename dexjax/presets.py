@@ -173,12 +173,12 @@ PRESETS: dict[str, ScalePreset] = {
     "tiny": ScalePreset(prior_sequences=24, vae_steps=300, vae_hidden=64, vae_batch=256,
                         vae_patience=0, demos=6, epochs=20, batch=64, checkpoint_every=10,
                         episodes=8, width=64, backend="c"),
-    # three training seeds per head within 15 minutes of a 2-core CPU: 20 epochs (one seed
-    # took 60) and 12 episodes per seed and noise level (36 per condition; one seed had 32);
+    # three training seeds per head within 15 minutes of a 2-core CPU: 18 epochs (one seed
+    # took 60) and 10 episodes per seed and noise level (30 per condition; one seed had 32);
     # docs/results.md, "The quickstart"
     "default": ScalePreset(prior_sequences=200, vae_steps=3000, vae_hidden=64, vae_batch=256,
-                           vae_patience=0, demos=20, epochs=20, batch=128, checkpoint_every=5,
-                           episodes=12, width=128, backend="c"),
+                           vae_patience=0, demos=20, epochs=18, batch=128, checkpoint_every=6,
+                           episodes=10, width=128, backend="c"),
     # the VAE trained until 2 validations in a row (every 6,000 steps) bring no better held-out
     # reconstruction, at most 30,000 steps
     "paper": ScalePreset(prior_sequences=20000, vae_steps=30000, vae_hidden=256, vae_batch=2048,
@@ -191,10 +191,18 @@ PRESETS: dict[str, ScalePreset] = {
 
 SCALES = tuple(PRESETS)
 
+EMA_DECAY = 0.99
+"""The presets' fix of the latent head's swing: both heads are evaluated (and checkpointed) as
+an exponential moving average of their weights (PolicyTrainConfig.ema_decay). Chosen from the
+candidates measured in docs/results.md ("The swing in dexjax's unit"): over dexjax's epochs
+28-60 it cut the latent head's mean jump between evaluations from 1.5 to 0.5 cm; the other
+candidates stay options (experiments/candidates.py). The paper method sets 0."""
+
 
 def quickstart_config(scale: str = "default", **changes) -> QuickstartConfig:
     """The preset of ``scale`` (``PRESETS``; see the module docstring), with top-level
-    ``changes``. Every preset's latent head predicts the anchor offset."""
+    ``changes``. Every preset's latent head predicts the anchor offset, and both heads are
+    evaluated as the moving average of their weights (EMA_DECAY)."""
     if scale not in SCALES:
         raise ValueError(f"scale is {scale!r}; expected one of {SCALES}")
     p = PRESETS[scale]
@@ -212,6 +220,7 @@ def quickstart_config(scale: str = "default", **changes) -> QuickstartConfig:
                                       log_every=100),
         demos=dataclasses.replace(base.demos, num=p.demos),
         policy_train=dataclasses.replace(base.policy_train, policy=pol, epochs=p.epochs,
+                                         ema_decay=EMA_DECAY,
                                          batch_size=p.batch, checkpoint_every=p.checkpoint_every,
                                          eval_every=p.epochs // 2 if scale == "tiny" else 0),
         eval=dataclasses.replace(base.eval, episodes=p.episodes, keep_rollouts=4,

@@ -25,28 +25,32 @@ from dexjax.evaluate.backends import read_rows
 from dexjax.stats import study_summary
 from dexjax.train.policy_config import ACT_RECIPE
 
+NO_EMA = ["--base.policy-train.ema-decay", "0"]
+EMA = ["--base.policy-train.ema-decay", "0.99"]
 CANDIDATES: dict[str, list[str]] = {
-    # today's recipe: constant lr 1e-4, batch 64 (ACT unit: one step of the 15 windows)
-    "constant": [],
-    # an exponential moving average of the weights, evaluated (diffusion policy, robomimic)
-    "ema": ["--base.policy-train.ema-decay", "0.99"],
+    # the recipe before the presets' EMA: constant lr 1e-4, batch 64 (ACT unit: one step of the
+    # 15 windows), the raw weights evaluated
+    "constant": NO_EMA,
+    # an exponential moving average of the weights, evaluated (diffusion policy, robomimic): the
+    # presets' default since it was measured (dexjax.presets.EMA_DECAY)
+    "ema": EMA,
     # linear warm-up, then cosine decay of the lr to its end
-    "cosine": ["--base.policy-train.lr-schedule", "cosine", "--base.policy-train.warmup-steps",
-               "50"],
-    "ema_cosine": ["--base.policy-train.ema-decay", "0.99", "--base.policy-train.lr-schedule",
-                   "cosine", "--base.policy-train.warmup-steps", "50"],
+    "cosine": [*NO_EMA, "--base.policy-train.lr-schedule", "cosine",
+               "--base.policy-train.warmup-steps", "50"],
+    "ema_cosine": [*EMA, "--base.policy-train.lr-schedule", "cosine",
+                   "--base.policy-train.warmup-steps", "50"],
     # z pulled to the frozen encoder's posterior of the target chunk: 0.01 x mean_d of its
     # distance in posterior stds squared (early in training ~10, the BC loss ~0.05-0.09;
     # docs/data/candidates_h200_2026-12-22/*/tables/diagnostics.csv)
-    "latent_reg": ["--base.policy-train.latent-reg", "0.01"],
+    "latent_reg": [*NO_EMA, "--base.policy-train.latent-reg", "0.01"],
     # z decoded with one posterior std of noise in training: a flatter minimum in z
-    "latent_noise": ["--base.policy-train.latent-noise", "1.0"],
+    "latent_noise": [*NO_EMA, "--base.policy-train.latent-noise", "1.0"],
     # a smoother latent: the VAE's KL weight 3e-3 (the default 1e-3) after a 1,000-step ramp, so
     # the posterior is wider and the decoder flatter per unit z; its own pipeline (PIPELINES),
     # guarded by its cover report (vae_cover.json)
-    "smooth_vae": ["--base.vae.gamma", "0.003", "--base.vae.kl-warmup", "1000"],
+    "smooth_vae": [*NO_EMA, "--base.vae.gamma", "0.003", "--base.vae.kl-warmup", "1000"],
     # ACT's recipe (batch 8, lr 1e-5) on dexjax's pipeline
-    "act_recipe": ["--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
+    "act_recipe": [*NO_EMA, "--base.policy-train.batch-size", str(ACT_RECIPE["batch_size"]),
                    "--base.policy-train.lr", str(ACT_RECIPE["lr"])],
 }
 """Candidate name -> the --base flags it adds to the noise-robustness study."""
