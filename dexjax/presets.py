@@ -173,11 +173,11 @@ PRESETS: dict[str, ScalePreset] = {
     "tiny": ScalePreset(prior_sequences=24, vae_steps=300, vae_hidden=64, vae_batch=256,
                         vae_patience=0, demos=6, epochs=20, batch=64, checkpoint_every=10,
                         episodes=8, width=64, backend="c"),
-    # three training seeds per head within 15 minutes of a 2-core CPU: 18 epochs (one seed
+    # three training seeds per head within 15 minutes of a 2-core CPU: 20 epochs (one seed
     # took 60) and 10 episodes per seed and noise level (30 per condition; one seed had 32);
-    # docs/results.md, "The quickstart"
+    # docs/results.md, "The quickstart on three seeds"
     "default": ScalePreset(prior_sequences=200, vae_steps=3000, vae_hidden=64, vae_batch=256,
-                           vae_patience=0, demos=20, epochs=18, batch=128, checkpoint_every=6,
+                           vae_patience=0, demos=20, epochs=20, batch=128, checkpoint_every=5,
                            episodes=10, width=128, backend="c"),
     # the VAE trained until 2 validations in a row (every 6,000 steps) bring no better held-out
     # reconstruction, at most 30,000 steps
