@@ -22,7 +22,7 @@ import jax
 
 from dexjax import schema as S
 from dexjax.configs import UsageError, from_dict, save_json, to_dict
-from dexjax.evaluate.backends import read_rows, write_rows
+from dexjax.evaluate.epoch_rows import read_rows, write_rows
 from dexjax.evaluate.study import StudyEvaluator, seed_policy
 from dexjax.presets import QuickstartConfig, check_method_flags, method_settings
 from dexjax.results import ResultsDir

@@ -21,7 +21,7 @@ import json
 from pathlib import Path
 
 from dexjax import schema as S
-from dexjax.evaluate.backends import read_rows
+from dexjax.evaluate.epoch_rows import read_rows
 from dexjax.stats import study_summary
 from dexjax.train.policy_config import ACT_RECIPE
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from dexjax import schema as S
-from dexjax.evaluate.backends import write_rows
+from dexjax.evaluate.epoch_rows import write_rows
 from dexjax.results import ResultsDir
 from dexjax.study import DIAGNOSTICS_FILE, policy_train_config
 

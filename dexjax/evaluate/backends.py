@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import shutil
 import time
 from collections.abc import Callable
@@ -23,6 +22,7 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.configs import check_positive_ints, to_dict
+from dexjax.evaluate.epoch_rows import EpochRows
 from dexjax.evaluate.metrics import aggregate, episode_rows
 from dexjax.evaluate.rollout import (
     DEFAULT_BLEND,
@@ -37,7 +37,6 @@ from dexjax.progress import progress
 from dexjax.results import (
     ResultsDir,
     atomic_open,
-    atomic_write_text,
     check_output_folder,
     folder_lock,
 )
@@ -350,39 +349,6 @@ def params_plan_fn(policy) -> Callable:
         dataclasses.replace(policy, params=params))(b, o, p))
 
 
-class EpochRows:
-    """The episode rows of one training run's evaluations (each with an ``epoch`` and a ``config``
-    column), in memory and, with ``path`` (a .jsonl file), on disk: read back on construction and
-    written atomically by ``save``, so a resumed run keeps the evaluations of earlier epochs."""
-
-    def __init__(self, path: Path | None = None):
-        self.path = None if path is None else Path(path)
-        self.rows: list[dict] = read_rows(self.path) if self.path else []
-
-    def evaluated_epochs(self, conditions) -> set[int]:
-        """Epochs whose rows are complete for every condition name in ``conditions``."""
-        done = [{r[S.EPOCH] for r in self.rows if r[S.CONFIG] == name} for name in conditions]
-        return set.intersection(*done) if done else set()
-
-    def record(self, epoch: int, name: str, rows: list[dict]) -> dict:
-        """Keep ``rows`` (condition ``name`` at ``epoch``) in place of any earlier ones; returns
-        {"<name>/<column>"} for the columns of dexjax.schema.POLICY_EVALS_TABLE.per_condition."""
-        self.rows = [r for r in self.rows
-                     if not (r[S.CONFIG] == name and r[S.EPOCH] == epoch)] + rows
-        return self.summary(epoch, name)
-
-    def summary(self, epoch: int, name: str) -> dict:
-        """{"<name>/<column>"} of the rows kept for condition ``name`` at ``epoch``."""
-        agg = aggregate([r for r in self.rows if r[S.CONFIG] == name and r[S.EPOCH] == epoch],
-                        resamples=1000)[0]
-        return {S.condition_column(name, col): agg[col]
-                for col in S.POLICY_EVALS_TABLE.per_condition}
-
-    def save(self) -> None:
-        if self.path is not None:
-            write_rows(self.path, self.rows)
-
-
 class EpochEvaluator:
     """An ``eval_fn`` for dexjax.train.policy_loop.fit (epoch curves): evaluates every condition on
     each call and keeps every episode row (with an ``epoch`` column) in ``self.rows``.
@@ -440,15 +406,3 @@ class EpochEvaluator:
             out.update(self.log.record(epoch, name, rows))
         self.log.save()
         return out
-
-
-def write_rows(path: Path, rows: list[dict]) -> None:
-    """Episode rows as JSON lines, written atomically (dexjax.results.atomic_write_text)."""
-    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
-
-
-def read_rows(path: Path) -> list[dict]:
-    """The rows ``write_rows`` wrote ([] when the file does not exist)."""
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

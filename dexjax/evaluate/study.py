@@ -24,13 +24,13 @@ import numpy as np
 
 from dexjax import schema as S
 from dexjax.evaluate.backends import (
-    EpochRows,
     EvalConfig,
     episode_steps,
     evaluate_c,
     mjx_episode_fn,
     params_plan_fn,
 )
+from dexjax.evaluate.epoch_rows import EpochRows
 from dexjax.evaluate.metrics import episode_rows
 from dexjax.parallel import make_sharded
 from dexjax.sim.cenv import CEnv
@@ -188,7 +188,7 @@ class StudyEvaluator:
     ``condition_name(noise)``), as ``EpochEvaluator`` does for one seed.
 
     Seed i's rows (with ``epoch``, ``columns(epoch)`` and ``extra``) are kept in
-    ``self.logs[i]`` (dexjax.evaluate.backends.EpochRows) and written to ``rows_paths[i]`` (a
+    ``self.logs[i]`` (dexjax.evaluate.epoch_rows.EpochRows) and written to ``rows_paths[i]`` (a
     .jsonl file) after every call, atomically; they are read back on construction, so a resumed
     study keeps its earlier epochs. An epoch whose rows are already complete for every seed is
     not evaluated again: a run retrained from its start (cut before a checkpoint came back)
