@@ -383,7 +383,7 @@ def test_policy_training_stops_on_a_non_finite_loss(setup, tmp_path, monkeypatch
         return TrainState(params={"w": w}, opt_state={"m": jnp.zeros(3)},
                           step=jnp.zeros((), jnp.int32), epoch=jnp.zeros((), jnp.int32), ema=None)
 
-    def nan_from_epoch_3(cfg, decode):
+    def nan_from_epoch_3(cfg, decode, posterior=None):
         def epochs(state, data, run_key, length):
             e = state.epoch + 1
             loss = jnp.where((e >= 3) & (run_key[0] == jax.random.split(
