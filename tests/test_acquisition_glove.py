@@ -493,3 +493,44 @@ def test_fuzz_parser_raises_only_packet_error_and_counts_every_datagram(datagram
     stats = parser.stats
     assert stats.received == len(datagrams)
     assert stats.accepted + sum(stats.rejected().values()) == stats.received
+
+
+def test_L8_glove_socket_asks_for_a_large_receive_buffer():
+    """L8: the receiver asks the kernel for a 4 MiB receive buffer (a burst waits instead of
+    being dropped) and reports the size granted, on a real local UDP socket."""
+    plain = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    default = plain.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    plain.close()
+    cfg = gp.GloveConfig(host="127.0.0.1", port=0)
+    assert cfg.socket_buffer_bytes == 4 * 1024 * 1024
+    with gs.GloveReceiver(cfg) as rx:
+        granted = rx.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert rx.stats.socket_buffer_bytes == granted > 0
+        try:
+            rmem_max = int(open("/proc/sys/net/core/rmem_max").read())
+        except OSError:
+            rmem_max = None
+        if rmem_max is not None:  # Linux grants min(asked, rmem_max), reported doubled
+            assert granted >= min(cfg.socket_buffer_bytes, rmem_max)
+            assert granted > default or min(cfg.socket_buffer_bytes, rmem_max) <= default // 2
+
+
+def test_L8_kernel_drops_are_counted_in_the_stats():
+    """L8: a burst beyond a small receive buffer: what the kernel dropped is in the stats where
+    the platform reports it (Linux: SO_RXQ_OVFL), and None (said so) where it does not."""
+    with gs.GloveReceiver(gp.GloveConfig(host="127.0.0.1", port=0,
+                                         socket_buffer_bytes=1)) as rx:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for _ in range(300):
+                tx.sendto(b"x" * 1000, rx.address)
+            list(rx.samples(timeout_s=2.0, idle_s=0.05))
+            tx.sendto(b"x", rx.address)  # the count comes with the next datagram queued
+            list(rx.samples(timeout_s=2.0, idle_s=0.05))
+        finally:
+            tx.close()
+        stats = rx.stats
+    if gs.SO_RXQ_OVFL is None:
+        assert stats.kernel_dropped is None
+    else:
+        assert stats.kernel_dropped > 0 and stats.received + stats.kernel_dropped == 301

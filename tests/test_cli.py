@@ -433,6 +433,14 @@ def test_listen_glove_stopped_by_ctrl_c_prints_its_stats(tmp_path, monkeypatch, 
     assert (tmp_path / "g.jsonl").is_file()
 
 
+def test_L1_listen_glove_refuses_an_unresolvable_host_before_listening(tmp_path, capsys):
+    """L1: an unresolvable --host fails in one line naming the host, before "listening on"."""
+    code, out, err = run(["record", "--listen-glove", tmp_path / "g.jsonl",
+                          "--host", "no-such-host.invalid"], capsys)
+    assert code == 2 and len(err) == 1 and "'no-such-host.invalid'" in err[0]
+    assert "listening" not in out and not (tmp_path / "g.jsonl").exists()
+
+
 def test_listen_glove_refuses_an_existing_recording(tmp_path, monkeypatch, capsys):
     """M9: `record --listen-glove FILE` never empties an existing FILE: refused in one line
     before listening, unless --overwrite."""

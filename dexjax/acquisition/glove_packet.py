@@ -86,8 +86,11 @@ class GloveConfig:
         axes: [3, 3] row-major change of axes applied to studio positions and rotations
             (p' = A p, R' = A R A^T). Identity keeps the studio frame.
         use_scene_timestamp: True times samples by ``scene.timestamp``; False by the receive time.
-        buffer_bytes: receive buffer of the socket, bytes (a longer datagram is cut and then
+        buffer_bytes: the largest datagram read, bytes (a longer datagram is cut and then
             fails to parse).
+        socket_buffer_bytes: the kernel receive buffer (SO_RCVBUF) asked for, bytes, so that a
+            burst of datagrams waits instead of being dropped; the kernel may grant less (Linux:
+            ``net.core.rmem_max``), and the size granted is in the stats.
     """
 
     host: str = "127.0.0.1"
@@ -98,12 +101,16 @@ class GloveConfig:
                                                      (0.0, 0.0, 1.0))
     use_scene_timestamp: bool = True
     buffer_bytes: int = 65507
+    socket_buffer_bytes: int = 4 * 1024 * 1024
 
     def __post_init__(self):
         if self.side not in ("right", "left"):
             raise ValueError(f"GloveConfig.side is {self.side!r}; expected 'right' or 'left'")
         if not 0 <= self.port <= 65535:
             raise ValueError(f"GloveConfig.port is {self.port}; expected 0..65535")
+        if not 1 <= self.socket_buffer_bytes <= 2**31 - 1:
+            raise ValueError(f"GloveConfig.socket_buffer_bytes is {self.socket_buffer_bytes}; "
+                             "expected 1..2**31-1")
         a = np.asarray(self.axes, float)
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-6):
             raise ValueError(f"GloveConfig.axes is {self.axes!r}; expected an orthogonal 3x3 "

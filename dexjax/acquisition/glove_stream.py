@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import socket
+import sys
 import time
 import warnings
 from collections.abc import Iterator
@@ -48,6 +49,13 @@ class PacketStats:
     ``compressed_unsupported`` (lz4 without the lz4 package), ``out_of_order`` (timestamp not
     after the last accepted one), ``time_jump`` (timestamp too far from the stream's clock,
     ``time_step``).
+
+    Besides the parser's counts, a GloveReceiver fills in ``socket_buffer_bytes`` (the kernel
+    receive buffer granted, SO_RCVBUF as the kernel reports it; Linux reports twice the bytes it
+    keeps for data) and ``kernel_dropped``: datagrams the kernel dropped because that buffer was
+    full (never ``received``), where the platform reports it (Linux, SO_RXQ_OVFL: the count
+    comes with the next datagram queued, so drops after the last one received are not in it);
+    None where it does not.
     """
 
     REASONS: ClassVar[tuple[str, ...]] = ("oversized", "too_deep", "malformed", "bad_number",
@@ -64,6 +72,8 @@ class PacketStats:
     compressed_unsupported: int = 0
     out_of_order: int = 0
     time_jump: int = 0
+    socket_buffer_bytes: int = 0
+    kernel_dropped: int | None = None
 
     @property
     def skipped(self) -> int:
@@ -160,13 +170,44 @@ class GloveParser:
         return sample
 
 
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
+
+
+def check_host(host: str, port: int) -> None:
+    """Raise ValueError naming ``host`` when it does not resolve to an IPv4 address."""
+    try:
+        socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as e:
+        raise ValueError(f"host {host!r} does not resolve to an IPv4 address ({e}); expected "
+                         "an address such as 127.0.0.1 or 0.0.0.0, or a resolvable name") from None
+
+
 class GloveReceiver:
-    """A UDP socket bound to ``cfg.host:cfg.port`` feeding a GloveParser (a context manager)."""
+    """A UDP socket bound to ``cfg.host:cfg.port`` feeding a GloveParser (a context manager).
+
+    The socket asks for a ``cfg.socket_buffer_bytes`` kernel receive buffer and, on Linux, for
+    the count of datagrams the kernel dropped (SO_RXQ_OVFL); both go into ``stats``.
+    """
 
     def __init__(self, cfg: GloveConfig = GloveConfig()):
         self.cfg = cfg
         self.parser = GloveParser(cfg)
+        check_host(cfg.host, cfg.port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.socket_buffer_bytes)
+        except OSError:  # the kernel keeps its default buffer
+            pass
+        self.parser.stats.socket_buffer_bytes = self.sock.getsockopt(socket.SOL_SOCKET,
+                                                                     socket.SO_RCVBUF)
+        self._drops_reported = False
+        if SO_RXQ_OVFL is not None and hasattr(self.sock, "recvmsg"):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+                self._drops_reported = True
+                self.parser.stats.kernel_dropped = 0
+            except OSError:
+                pass
         self.sock.bind((cfg.host, cfg.port))
 
     @property
@@ -186,6 +227,16 @@ class GloveReceiver:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _recv(self) -> bytes:
+        """One datagram; with SO_RXQ_OVFL, the kernel's drop count (cumulative) into stats."""
+        if not self._drops_reported:
+            return self.sock.recv(self.cfg.buffer_bytes)
+        data, ancdata, _, _ = self.sock.recvmsg(self.cfg.buffer_bytes, socket.CMSG_SPACE(4))
+        for level, kind, value in ancdata:
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                self.parser.stats.kernel_dropped = int.from_bytes(value[:4], sys.byteorder)
+        return data
+
     def samples(self, max_samples: int | None = None, timeout_s: float = 10.0,
                 idle_s: float | None = None) -> Iterator[GloveSample]:
         """Yield accepted samples until ``max_samples``, ``timeout_s`` in all, or ``idle_s``
@@ -199,7 +250,7 @@ class GloveReceiver:
             wait = end - now if idle_s is None else min(end - now, idle_s)
             self.sock.settimeout(max(wait, 1e-3))
             try:
-                data = self.sock.recv(self.cfg.buffer_bytes)
+                data = self._recv()
             except socket.timeout:
                 if idle_s is not None:
                     return

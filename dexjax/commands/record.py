@@ -84,6 +84,10 @@ def _listen(args) -> int:
         raise UsageError(f"--listen-glove {args.listen_glove}: the file exists; expected a new "
                          "file (or --overwrite to replace that recording)")
     cfg = gp.GloveConfig(host=args.host, port=args.port)
+    try:
+        gs.check_host(args.host, args.port)
+    except ValueError as e:
+        raise UsageError(f"--host: {e}") from None
     print(f"listening on {args.host}:{args.port} for {args.seconds:g} s ...")
     try:
         stats, code = gs.record_udp(args.listen_glove, cfg, duration_s=args.seconds), 0
@@ -91,6 +95,12 @@ def _listen(args) -> int:
         stats, code = stop.stats, 130
         print("stopped by Ctrl-C", file=sys.stderr)
     print(json.dumps(stats.__dict__))
+    if stats.kernel_dropped is None:
+        print("datagrams dropped by the kernel (receive buffer full): not reported on this "
+              "platform")
+    elif stats.kernel_dropped:
+        print(f"the kernel dropped {stats.kernel_dropped} datagrams (receive buffer of "
+              f"{stats.socket_buffer_bytes} bytes full)", file=sys.stderr)
     print(f"wrote {args.listen_glove}: {stats.accepted} samples")
     return code
 
