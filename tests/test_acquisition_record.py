@@ -160,6 +160,35 @@ def test_L7_glove_timestamps_all_equal_are_refused():
         rc.assemble(_still_track(), _glove(np.full(95, 3.0)), rc.RecordConfig(), 25.0)
 
 
+def test_L7_an_image_folder_missing_a_frame_is_refused(tmp_path):
+    """L7: an image folder with frame 2 missing is refused naming the frame, not read as if
+    every later frame came 40 ms earlier; a complete folder reads every frame."""
+    import cv2
+
+    for i in (0, 1, 3, 4):
+        cv2.imwrite(str(tmp_path / f"frame_{i:04d}.png"), np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"1 frame\(s\) missing from the numbered images 0\.\.4 "
+                       r"\(first \[2\]\)"):
+        list(cam.read_video(tmp_path))
+    cv2.imwrite(str(tmp_path / "frame_0002.png"), np.zeros((4, 4, 3), np.uint8))
+    assert len(list(cam.read_video(tmp_path))) == 5
+
+
+def test_L7_skipped_glove_lines_are_counted_in_the_meta(tmp_path):
+    """L7: lines of the glove .jsonl skipped when read are counted in the recording's meta,
+    not only in a warning."""
+    path = tmp_path / "g.jsonl"
+    with gr.RecordingWriter(path) as w:
+        for s in _glove(np.arange(20) / 50.0).samples():
+            w.write(s)
+    with open(path, "a") as fh:
+        fh.write("not json\n")
+    with pytest.warns(RuntimeWarning, match="skipped 1 of 21"):
+        rec = gr.load_recording(path)
+    meta = rc.assemble(_still_track(), rec, rc.RecordConfig(), 25.0).meta
+    assert meta["glove_skipped_lines"] == 1 and sum(meta["glove_skipped"].values()) == 1
+
+
 def test_L7_a_glove_offset_beyond_the_video_is_refused():
     """L7: --glove-offset-s 1e9 puts the glove past the video: refused (no frame would have
     keypoints), naming the offset; a small offset still records."""

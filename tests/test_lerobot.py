@@ -260,6 +260,23 @@ def test_export_refuses_nan_action_rows(tmp_path):
     assert not (tmp_path / "ds").exists()
 
 
+def test_L1_disk_full_export_names_the_path(tmp_path, monkeypatch):
+    """L1: a disk full while the export writes a table is one OSError naming the file."""
+    import errno
+
+    import pyarrow.parquet as pq
+
+    def full(*_args, **_kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pq, "write_table", full)
+    with pytest.raises(OSError) as err:
+        write_lerobot(tmp_path / "ds", [tiny_episode()], 30.0, log=lambda s: None)
+    assert err.value.errno == errno.ENOSPC
+    assert str(tmp_path / "ds" / "data") in str(err.value) and "No space left" in str(err.value)
+    assert not (tmp_path / "ds" / "meta" / "info.json").exists()
+
+
 def test_import_refuses_all_zero_object_quaternions(tmp_path):
     """M10: an episode whose object quaternion is (0, 0, 0, 0) at some frames is refused when
     read, naming the episode and the frames, not replayed and passed."""

@@ -97,6 +97,20 @@ def test_save_load_round_trip_and_corrupt_file(tmp_path):
         save_prior(tmp_path / "q", frames, offsets[:-1], split[:1], mean, std, {})
 
 
+def test_L1_invalid_prior_json_names_the_file(tmp_path):
+    """L1: a prior.json that is invalid JSON (or no object) is refused naming the file."""
+    frames, offsets = _toy([20, 30])
+    mean, std = compute_stats(frames)
+    save_prior(tmp_path, frames, offsets, np.array([0, 1], np.int8), mean, std, {"fps": 30})
+    (tmp_path / "prior.json").write_text('{"fps": 30,')
+    with pytest.raises(ValueError, match=r"prior\.json: not valid JSON") as e:
+        load_prior(tmp_path)
+    assert str(tmp_path / "prior.json") in str(e.value)
+    (tmp_path / "prior.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"prior\.json: a JSON list; expected an object"):
+        load_prior(tmp_path)
+
+
 def test_a_crash_while_saving_leaves_no_prior_npz(tmp_path, monkeypatch):
     """A crash mid-write of prior.npz leaves no prior.npz (a rerun builds it again instead of
     skipping the stage and failing on a truncated file), and no temporary file once handled."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import math
 import warnings
 from pathlib import Path
@@ -185,6 +186,7 @@ def read_video(path: str | Path):
         files = _image_files(path)
         if not files:
             raise ValueError(f"{path}: folder holds no image files")
+        check_frame_numbers(path, files)
         for p in files:
             img = cv2.imread(str(p), cv2.IMREAD_COLOR)
             if img is None:
@@ -207,6 +209,30 @@ def read_video(path: str | Path):
         check_frame_count(path, read, cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
+
+
+def check_frame_numbers(folder: Path, files: list[Path]) -> None:
+    """Refuse an image folder whose numbered frames have a gap (a missing image would shift
+    every later frame by one frame period).
+
+    The frame number is the last run of digits of each file's name (``frame_0012.png`` -> 12);
+    a folder whose names are not all numbered that way is not checked.
+
+    Raises:
+        ValueError: naming the folder and the first missing frame numbers.
+    """
+    numbers = []
+    for p in files:
+        m = re.search(r"(\d+)\D*$", p.stem)
+        if m is None:
+            return
+        numbers.append(int(m.group(1)))
+    present = set(numbers)
+    missing = [n for n in range(min(numbers), max(numbers) + 1) if n not in present]
+    if missing:
+        raise ValueError(f"{folder}: {len(missing)} frame(s) missing from the numbered images "
+                         f"{min(numbers)}..{max(numbers)} (first {missing[:5]}); expected every "
+                         "frame number (a gap would shift every later frame by one frame period)")
 
 
 def _image_files(folder: Path) -> list[Path]:

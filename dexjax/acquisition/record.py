@@ -209,6 +209,9 @@ def assemble(track: tk.TagTrack, rec: gr.GloveRecording | None, cfg: RecordConfi
             "auto_sync": bool(cfg.auto_sync)}
     if rec is not None:
         meta["glove_samples"] = int(rec.times.shape[0])
+        # lines of the .jsonl that were skipped when read (dexjax.acquisition.glove_recording)
+        meta["glove_skipped_lines"] = int(rec.meta.get("skipped_lines", 0))
+        meta["glove_skipped"] = dict(rec.meta.get("skipped", {}))
     return HandMotion(kp, wrist[:, :3], wrist[:, 3:], float(fps), object_pose=obj, meta=meta)
 
 

@@ -149,7 +149,16 @@ def load_prior(path: str | Path) -> PriorDataset:
         raise ValueError(f"{npz}: frames are {arrays['frames'].dtype}; expected float radians "
                          "and metres (an integer prior is in other units)")
     info_path = d / "prior.json"
-    info = json.loads(info_path.read_text()) if info_path.exists() else {}
+    info = {}
+    if info_path.exists():
+        try:
+            info = json.loads(info_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{info_path}: not valid JSON ({e}); expected the prior's build "
+                             "report (rebuild the prior, or delete the file)") from None
+        if not isinstance(info, dict):
+            raise ValueError(f"{info_path}: a JSON {type(info).__name__}; expected an object, "  # noqa: TRY004
+                             "the prior's build report")
     check_prior_arrays(**arrays, where=str(npz))
     return PriorDataset(**arrays, info=info)
 

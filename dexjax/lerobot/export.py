@@ -3,6 +3,7 @@ video where a renderer runs (dexjax.lerobot)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -132,9 +133,20 @@ def _hf_metadata(features: dict[str, dict]) -> bytes:
     return json.dumps({"info": {"features": hf}}).encode()
 
 
+@contextlib.contextmanager
+def _writing(path: Path):
+    """An OSError while writing ``path`` (disk full, no permission) as one naming the file."""
+    try:
+        yield
+    except OSError as e:
+        reason = e.strerror or str(e) or type(e).__name__
+        raise OSError(e.errno, f"{path}: the LeRobot export could not write this file "
+                               f"({reason}); expected a writable folder with free space") from None
+
+
 def _write_parquet(path: Path, table) -> None:
     _, pq = require_pyarrow()
-    with atomic_open(path, "wb") as fh:
+    with _writing(path), atomic_open(path, "wb") as fh:
         pq.write_table(table, fh)
 
 
@@ -271,8 +283,10 @@ def write_lerobot(out_dir: str | Path, episodes: list[Episode], fps: float, env_
     features = _features(fps_i, None if video_cfg is None else (video_key, video_cfg))
     stats = {k: feature_stats(v) for k, v in frame_stats(episodes, fps).items()}
     if video_cfg is not None:
-        stats[video_key], per_video = write_video(out / VIDEO_PATH.format(
-            video_key=video_key, chunk_index=0, file_index=0), episodes, fps, env_cfg, video_cfg)
+        video_path = out / VIDEO_PATH.format(video_key=video_key, chunk_index=0, file_index=0)
+        with _writing(video_path):
+            stats[video_key], per_video = write_video(video_path, episodes, fps, env_cfg,
+                                                      video_cfg)
         log(f"video: {sum(e.length for e in episodes)} frames of {video_key}")
     per_episode = _episode_stats(episodes, fps)
     if video_cfg is not None:
@@ -282,7 +296,8 @@ def write_lerobot(out_dir: str | Path, episodes: list[Episode], fps: float, env_
                    data_table(episodes, fps, features))
     _write_parquet(out / EPISODES_PATH, episodes_table(episodes, fps, video_key, per_episode))
     _write_parquet(out / TASKS_PATH, tasks_table([TASK]))
-    atomic_write_text(out / STATS_PATH, json.dumps(stats, indent=2) + "\n")
+    with _writing(out / STATS_PATH):
+        atomic_write_text(out / STATS_PATH, json.dumps(stats, indent=2) + "\n")
     total = sum(e.length for e in episodes)
     info = {"codebase_version": CODEBASE_VERSION, "robot_type": ROBOT_TYPE,
             "total_episodes": len(episodes), "total_frames": total, "total_tasks": 1,
@@ -290,7 +305,8 @@ def write_lerobot(out_dir: str | Path, episodes: list[Episode], fps: float, env_
             "video_files_size_in_mb": 200, "fps": fps_i,
             "splits": {"train": f"0:{len(episodes)}"}, "data_path": DATA_PATH,
             "video_path": VIDEO_PATH if video_cfg is not None else None, "features": features}
-    return atomic_write_text(out / INFO_PATH, json.dumps(info, indent=4) + "\n")
+    with _writing(out / INFO_PATH):
+        return atomic_write_text(out / INFO_PATH, json.dumps(info, indent=4) + "\n")
 
 
 def write_video(path: Path, episodes: list[Episode], fps: float, env_cfg: Any,
