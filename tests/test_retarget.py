@@ -28,6 +28,7 @@ from dexjax.retarget import (
 from dexjax.retarget.batch import KEYPOINTS_EVALUATED, batch_chains, batch_kinematics
 from dexjax.retarget.chain import finger_chain_jacobian
 from dexjax.retarget.pipeline import (
+    BRIDGE_TOLERANCE,
     bridge_affected,
     prepare_motion,
     retarget_arrays_batch,
@@ -450,14 +451,37 @@ TWELVE_NAN = [
 
 def test_bridge_affected_marks_the_frames_that_depend_on_bridging():
     invalid = np.array([False, False, True, False, True, False])
-    np.testing.assert_array_equal(bridge_affected(invalid, "first_frame"), [0, 0, 1, 1, 1, 1])
-    np.testing.assert_array_equal(bridge_affected(invalid, "sequence"), [1] * 6)
-    assert not bridge_affected(np.zeros(4, bool), "sequence").any()
-    assert not bridge_affected(np.zeros(4, bool), "first_frame").any()
+    actions = np.zeros((6, 2))
+    reference = np.zeros((4, 2))
+    reference[2, 1] = 2e-4  # frame 3 moved by the bridge; frame 5 moved less than the tolerance
+    reference[3, 0] = 5e-5
+    np.testing.assert_array_equal(bridge_affected(invalid, actions, reference),
+                                  [0, 0, 1, 1, 1, 0])
+    assert not bridge_affected(np.zeros(4, bool), np.zeros((4, 2)), np.ones((4, 2))).any()
+
+
+def test_L10_only_frames_whose_values_moved_are_flagged_bridge_affected(real_motion, real_traj,
+                                                                         hand):
+    """L10: 12 NaN frames in the middle of the real sequence flag those frames and the frames
+    whose actions differ from the sequence solved without them, not all 621: frames far before
+    and after the gap are not flagged."""
+    bad = np.arange(300, 312)
+    kp = _with_nan(real_motion.keypoints, bad)
+    traj = retarget(HandMotion.from_wrist_frame_keypoints(kp, 30.0), CFG, hand)
+    flag = traj.extras["bridge_affected"]
+    assert flag[bad].all() and not flag[:300].any() and not flag[-50:].any()
+    assert traj.meta["num_bridge_affected_frames"] == flag.sum() < 621
+    valid = np.setdiff1d(np.arange(621), bad)
+    cut = retarget(HandMotion.from_wrist_frame_keypoints(kp[valid], 30.0), CFG, hand)
+    moved = np.abs(traj.actions[valid] - cut.actions).max(axis=1) > BRIDGE_TOLERANCE
+    np.testing.assert_array_equal(flag[valid], moved)
 
 
 @pytest.mark.parametrize("calibration", ["sequence", "first_frame"])
-def test_every_frame_changed_by_nan_bridging_is_flagged(real_motion, real_traj, hand, calibration):
+def test_frames_before_the_first_nan_frame_are_never_flagged(real_motion, real_traj, hand,
+                                                             calibration):
+    """The flag follows the IK's warm start, which runs forward: frames before the first NaN
+    frame are not flagged and (first_frame calibration) solved exactly as without NaN."""
     cfg = RetargetConfig(calibration=calibration)
     clean = real_traj if cfg == CFG else retarget(real_motion, cfg, hand)
     for bad in TWELVE_NAN:
@@ -466,19 +490,16 @@ def test_every_frame_changed_by_nan_bridging_is_flagged(real_motion, real_traj, 
         flag = traj.extras["bridge_affected"]
         change = np.abs(traj.actions[:, :16] - clean.actions[:, :16]).max(axis=1)
         changed = np.flatnonzero(change > 0.05)
-        after = changed[changed >= bad.min()]
-        lag = after - bad[np.searchsorted(bad, after, side="right") - 1]  # since the last NaN
         print(
-            f"{calibration}, NaN at {bad.tolist()}: {changed.size} frames changed > 0.05 rad, "
-            f"{changed.size - after.size} before the first NaN frame, the others up to "
-            f"{lag.max(initial=0)} frames after a NaN frame; {flag.sum()} flagged"
+            f"{calibration}, NaN at {bad.tolist()}: {changed.size} frames changed > 0.05 rad "
+            f"from the clean sequence ({(changed < bad.min()).sum()} before the first NaN "
+            f"frame: the finger lengths without those frames); {flag.sum()} flagged"
         )
         assert flag.dtype == bool and flag.shape == (621,)
-        assert flag[bad].all() and flag[changed].all()
+        assert flag[bad].all() and not flag[: bad.min()].any()
         assert traj.meta["num_bridge_affected_frames"] == flag.sum()
         if calibration == "first_frame":  # frames before the first NaN frame are solved as before
-            np.testing.assert_array_equal(np.flatnonzero(~flag), np.arange(bad.min()))
-            np.testing.assert_array_equal(traj.actions[~flag], clean.actions[~flag])
+            np.testing.assert_array_equal(traj.actions[: bad.min()], clean.actions[: bad.min()])
     assert not clean.extras["bridge_affected"].any()
 
 
@@ -508,14 +529,15 @@ def test_cli_writes_one_output_per_input_named_by_its_path(
     a, b = (load(out / n / "seq.npz", expect=Trajectory) for n in "AB")
     np.testing.assert_allclose(a.actions, real_traj.actions, atol=1e-5)
     assert not a.extras["bridge_affected"].any()
-    assert b.extras["nan_frames"].sum() == 12 and b.extras["bridge_affected"].all()
-    assert "12 NaN frames bridged, 621 frames flagged bridge_affected" in stdout
+    flagged = int(b.extras["bridge_affected"].sum())
+    assert b.extras["nan_frames"].sum() == 12 and 12 <= flagged < 621
+    assert f"12 NaN frames bridged, {flagged} frames flagged bridge_affected" in stdout
     # the one-file layout names its inputs the same way
     code, _, _ = _cli([*inputs, "--out", tmp_path / "both.npz", "--chunk", 1], capsys)
     assert code == 0
     with np.load(tmp_path / "both.npz") as z:
         assert z["names"].tolist() == ["A/seq", "B/seq"]
-        assert z["1/bridge_affected"].all()
+        assert z["1/bridge_affected"].sum() == flagged
     assert [t.num_frames for t in read_output(tmp_path / "both.npz")] == [621, 621]
 
 

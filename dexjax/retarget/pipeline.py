@@ -12,7 +12,8 @@ Steps for each sequence:
    sign-aligned and normalised-linearly interpolated. Nothing is solved on NaN. A sequence with no
    valid frame, or whose median palm size is outside ``hand_size_range`` (metres; a hand 10x too
    large means centimetres or millimetres went in), raises ValueError. Frames whose solution
-   depends on the bridging are flagged ``bridge_affected`` (``bridge_affected`` below).
+   depends on the bridged values are flagged ``bridge_affected`` (``bridge_affected`` below:
+   compared with the sequence solved again without its invalid frames).
 2. Human finger lengths calibrated per sequence (dexjax.retarget.mapping).
 3. On the device, one jitted program for the whole batch (``vmap`` over sequences): the hand
    frame and per-finger scaled palm-frame targets of every frame, the per-finger IK along time
@@ -128,27 +129,46 @@ def _bridge_quat(quat: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
-def bridge_affected(invalid: np.ndarray, calibration: str) -> np.ndarray:
-    """Frames whose solution depends on the bridged (invalid) frames.
+BRIDGE_TOLERANCE = 1e-4  # radians / metres of an action value
+
+
+def without_invalid(prep: PreparedMotion) -> PreparedMotion:
+    """The sequence with its invalid frames left out instead of bridged (the same calibrated
+    finger lengths: they come from the valid frames alone)."""
+    keep = ~prep.invalid
+    return prep.replace(keypoints=prep.keypoints[keep], wrist_pos=prep.wrist_pos[keep],
+                        wrist_quat=prep.wrist_quat[keep], invalid=np.zeros(keep.sum(), bool))
+
+
+def bridge_affected(invalid: np.ndarray, actions: np.ndarray, reference: np.ndarray,
+                    tol: float = BRIDGE_TOLERANCE) -> np.ndarray:
+    """Frames whose solution depends on the bridged (invalid) frames' invented values.
+
+    The reference is the same sequence solved with the invalid frames left out
+    (``without_invalid``): the finger lengths are the same (both calibrations use valid frames
+    only) and the palm pose is per frame, so a valid frame's actions differ from the reference
+    only through the IK's warm start carried across the bridged frames. Flagged: every bridged
+    frame, and every valid frame whose actions differ from its reference by more than ``tol``
+    in some value. Frames before the first bridged frame are never flagged; after a gap the
+    warm start's memory can carry its effect hundreds of frames on (tests/test_retarget.py), and
+    then all of those are flagged. (A frame's distance from what the missing frames' true values
+    would have given is not known; the lengths themselves shift by leaving frames out.)
 
     Args:
         invalid: [T] bool, the bridged frames.
-        calibration: ``RetargetConfig.calibration``.
+        actions: [T, A], the bridged solution.
+        reference: [T - invalid.sum(), A], the solution without the invalid frames.
+        tol: the largest difference that is not flagged.
 
     Returns:
-        [T] bool. None without a bridged frame. With calibration "sequence", every frame: the
-        finger lengths are medians over the valid frames, so bridging scales every frame's targets
-        (by up to ~0.1% for 12 of the real sequence's 621 frames), and the IK turns changes that
-        small into joint changes of up to 0.6 rad, before a gap as well. With "first_frame", every
-        frame from the first bridged one on: the frames before it are solved exactly as without
-        NaN, and each later frame warm-starts from the one before, a memory that on the real
-        sequence carried a 12-frame gap's effect (> 0.05 rad) more than 300 frames on
-        (tests/test_retarget.py), so no shorter window bounds it.
+        [T] bool.
     """
     invalid = np.asarray(invalid, bool)
-    if calibration == "sequence":
-        return np.full(invalid.shape, invalid.any())
-    return np.logical_or.accumulate(invalid)
+    flag = invalid.copy()
+    if invalid.any():
+        diff = np.abs(np.asarray(actions)[~invalid] - np.asarray(reference))
+        flag[~invalid] = diff.max(axis=1) > tol
+    return flag
 
 
 def prepare_motion(motion: HandMotion, cfg: RetargetConfig) -> PreparedMotion:
@@ -357,22 +377,30 @@ def retarget_batch(
     padded = prepared + [prepared[0]] * ((batch_size or len(prepared)) - len(prepared))
     dtype = jnp.zeros(()).dtype
 
-    def stack(field):
-        return jnp.asarray(np.stack([_pad_time(getattr(p, field), t_pad) for p in padded]), dtype)
+    def solve(seqs):
+        def stack(field):
+            return jnp.asarray(np.stack([_pad_time(getattr(p, field), t_pad) for p in seqs]),
+                               dtype)
 
-    out = retarget_arrays_split(
-        hand,
-        stack("keypoints"),
-        stack("wrist_pos"),
-        stack("wrist_quat"),
-        jnp.asarray(np.stack([p.human_lengths for p in padded]), dtype),
-        cfg=cfg,
-    )
-    out = jax.device_get(out)
+        return jax.device_get(retarget_arrays_split(
+            hand,
+            stack("keypoints"),
+            stack("wrist_pos"),
+            stack("wrist_quat"),
+            jnp.asarray(np.stack([p.human_lengths for p in seqs]), dtype),
+            cfg=cfg,
+        ))
+
+    out = solve(padded)
+    # bridge_affected's reference: the batch again with the invalid frames left out (the same
+    # shapes, so the same compiled program), only when some sequence has one
+    reference = (solve([without_invalid(p) for p in padded])["actions"]
+                 if any(p.invalid.any() for p in prepared) else None)
     ref_lengths = np.asarray(robot_reference(hand).lengths)
     trajectories = []
     for b, (motion, prep, t) in enumerate(zip(motions, prepared, lengths)):
-        affected = bridge_affected(prep.invalid, cfg.calibration)
+        affected = (np.zeros(t, bool) if reference is None else bridge_affected(
+            prep.invalid, out["actions"][b, :t], reference[b, :t - prep.invalid.sum()]))
         extras = {
             "fingertip_residual": np.asarray(out["fingertip_residual"][b, :t]),
             "converged": np.asarray(out["converged"][b, :t], bool),
