@@ -121,7 +121,8 @@ def check_study_folder(out: Path, record: dict) -> None:
     ``record`` (another method, epoch unit, candidate...), naming the first differences;
     nothing is written then. A new folder, or one of the same settings (a resume), passes. The
     base fields the study sets itself (STUDY_FIELDS) are not compared: the study's own flags,
-    which are, decide them."""
+    which are, decide them; nor are those every method of the study sets (its method words,
+    which are compared, decide them: a paper-only study ignores the base's EMA)."""
     path = Path(out) / "config.json"
     if not path.exists():
         return
@@ -129,8 +130,9 @@ def check_study_folder(out: Path, record: dict) -> None:
     if "base" in before:  # a field added since compares as its default
         before["base"] = as_json(from_dict(QuickstartConfig, before["base"]))
     now = json.loads(json.dumps(record, default=str))
+    overridden = set.intersection(*(set(method_settings(m)) for m in record["methods"]))
     diff = [d for d in config_differences(before, now)
-            if not any(d.startswith(f"base.{f}:") for f in STUDY_FIELDS)]
+            if not any(d.startswith(f"base.{f}:") for f in (*STUDY_FIELDS, *overridden))]
     if diff:
         raise UsageError(f"{out} holds a study made with other settings ({'; '.join(diff[:3])}"
                          f"{'; ...' if len(diff) > 3 else ''}); use a new --out folder, or the "

@@ -178,3 +178,21 @@ def test_a_study_folder_recorded_before_a_field_existed_resumes(fake_study, tmp_
     path.write_text(json.dumps(record))
     with pytest.raises(SystemExit):
         noise_robustness.main(["--scale", "tiny", "--out", str(out)])
+
+
+def test_a_paper_study_ignores_base_fields_its_method_sets(fake_study, tmp_path):
+    """A study of the paper method alone resumes when the base changed only in a field the method
+    sets itself (here the base's EMA); a default-method study does not."""
+    for methods, resumes in ((["paper"], True), (["default"], False)):
+        out = tmp_path / methods[0]
+        noise_robustness.main(["--scale", "tiny", "--methods", *methods, "--out", str(out)])
+        path = out / "config.json"
+        record = json.loads(path.read_text())
+        record["base"]["policy_train"]["ema_decay"] = 0.5
+        path.write_text(json.dumps(record))
+        if resumes:
+            noise_robustness.main(["--scale", "tiny", "--methods", *methods, "--out", str(out)])
+        else:
+            with pytest.raises(SystemExit):
+                noise_robustness.main(["--scale", "tiny", "--methods", *methods, "--out",
+                                       str(out)])
