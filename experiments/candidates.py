@@ -87,7 +87,7 @@ def candidate_table(root: Path) -> str:
     return "\n".join(lines)
 
 
-def latent_rows(folder: Path, head: str) -> list[dict]:
+def head_rows(folder: Path, head: str) -> list[dict]:
     """Every episode row of ``head``'s policies (all seeds) in a study folder of the default
     method (FOLDER/default/policy_<head>_seed*/episodes.jsonl)."""
     return [r for path in sorted((folder / "default").glob(f"policy_{head}_seed*/episodes.jsonl"))
@@ -114,17 +114,17 @@ def latent_only_table(root: Path, names: list[str], reference: Path) -> str:
     tests/test_latent_terms.py), over the epochs both evaluated, with noise (noise1): the
     latent head's final distance and success per epoch, its stability over those epochs
     (dexjax.stats.stability) and the reduction 1 - latent/direct at the last of them, paired
-    over (seed, episode) with a seed-level 95% interval. The reference's own latent head is the
-    first row."""
-    direct = latent_rows(reference, "direct")
+    over (seed, episode) with a seed-level 95% interval. The epochs are those the direct head and
+    every latent head evaluated; the reference's own latent head is the first row."""
+    direct = head_rows(reference, "direct")
+    folders = [(reference.name, reference), *((n, root / n) for n in names)]
+    latents = {name: head_rows(folder, "latent") for name, folder in folders}
+    epochs = sorted(set.intersection({r[S.EPOCH] for r in direct},
+                                     *({r[S.EPOCH] for r in rows} for rows in latents.values())))
     lines = ["| candidate | epochs | noisy final distance (cm) | noisy success (%) | stability: "
              "mean jump cm / points, worst after best | reduction at the last epoch, noisy | "
              "latent head alone at later epochs: cm (success) |", "|---|---|---|---|---|---|---|"]
-    for name, folder in [(reference.name, reference), *((n, root / n) for n in names)]:
-        latent = latent_rows(folder, "latent")
-        epochs = sorted({r[S.EPOCH] for r in latent} & {r[S.EPOCH] for r in direct}
-                        & ({r[S.EPOCH] for r in latent_rows(root / names[0], "latent")}
-                           if names else set()))
+    for name, latent in latents.items():
         s = study_summary([r for r in latent + direct if r[S.EPOCH] in epochs])
         rates, last = s["rates"]["latent"]["noise1"], str(epochs[-1])
         stab, red = s["stability"]["latent"]["noise1"], s["reduction"]["noise1"][last]

@@ -196,3 +196,27 @@ def test_a_paper_study_ignores_base_fields_its_method_sets(fake_study, tmp_path)
             with pytest.raises(SystemExit):
                 noise_robustness.main(["--scale", "tiny", "--methods", *methods, "--out",
                                        str(out)])
+
+
+def test_latent_only_table_pairs_each_latent_head_with_the_reference_direct_head(tmp_path):
+    """candidates.py latent: the synthetic latent head is 20% closer than the direct one, so
+    every row's reduction is about +20%; the epochs are those every head evaluated, and the
+    latent head's later epochs are listed apart."""
+    from study_fakes import fake_rows
+
+    from dexjax.evaluate.epoch_rows import write_rows
+
+    def write(folder, head, epochs):
+        for s in (0, 1):
+            rows = fake_rows(head, (s,), epochs, 5, (0.0, 1.0), "default")
+            write_rows(folder / "default" / f"policy_{head}_seed{s}" / "episodes.jsonl", rows)
+
+    ref, root = tmp_path / "constant", tmp_path / "cands"
+    write(ref, "latent", 10), write(ref, "direct", 10), write(root / "latent_reg", "latent", 15)
+    lines = candidates.latent_only_table(root, ["latent_reg"], ref).splitlines()
+    assert [ln.split(" | ")[0] for ln in lines[2:]] == ["| constant", "| latent_reg"]
+    for ln in lines[2:]:
+        cells = ln.split(" | ")
+        assert cells[1] == "5, 10"
+        assert 15 <= int(cells[5].split("%")[0]) <= 25, ln
+    assert lines[3].split(" | ")[6].startswith("15: ")
